@@ -1,0 +1,7 @@
+"""jaxdelay: differentiable models, delayed closed loops and stability for robot manipulators."""
+
+from jaxdelay import model
+from jaxdelay.model import DCMotors, OpenChain, Plant, paper_plant
+
+__all__ = ["DCMotors", "OpenChain", "Plant", "model", "paper_plant"]
+__version__ = "0.1.0"

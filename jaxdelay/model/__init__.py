@@ -1,0 +1,21 @@
+"""Manipulator and actuator models: eqs. (4)-(11) of the paper."""
+
+from jaxdelay.model.actuator import DCMotors, actuator_matrices
+from jaxdelay.model.chain import Kinematics, OpenChain, rotation
+from jaxdelay.model.plant import Plant, join_state, split_state
+from jaxdelay.model.presets import PAPER_Q0, paper_chain, paper_motors, paper_plant
+
+__all__ = [
+    "DCMotors",
+    "Kinematics",
+    "OpenChain",
+    "PAPER_Q0",
+    "Plant",
+    "actuator_matrices",
+    "join_state",
+    "paper_chain",
+    "paper_motors",
+    "paper_plant",
+    "rotation",
+    "split_state",
+]

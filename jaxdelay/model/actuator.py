@@ -1,0 +1,131 @@
+"""DC-motor actuators of the paper, eqs. (5)-(7).
+
+Each joint i is driven by a DC motor with armature resistance ``R_R``, rotor inertia ``J_M``,
+velocity reduction ``N_v``, torque reduction ``N_m``, torque constant ``C_M``, counter-EMF
+constant ``C_E`` and viscous friction ``F``. The mechanical equation is the paper's eq. (5),
+
+    N_v N_m J_M theta'' + F theta' + M = C_M N_m I_R,
+
+and the electrical loop, which the paper shows only as a schema (Fig. 2), is taken with L_R ~ 0 as
+
+    U = R_R I_R + C_E N_v theta'            (back-EMF of the motor shaft, speed N_v theta').
+
+Eliminating I_R gives the second-order state-space model of eq. (6)-(7) for x_i = (theta, theta'):
+
+    x_i' = A_i x_i + b_i U_i + d_i M_i,
+    A_i = [[0, 1], [0, a22]],  a22 = -(F / (N_v N_m) + C_M C_E / R_R) / J_M,
+    b_i = [0, C_M / (N_v J_M R_R)],   d_i = [0, -1 / (N_v J_M N_m)].
+
+This is exactly eq. (7) as printed except for entry A_i[1, 0], printed as 1: eq. (5) has no
+theta term, so the derivation gives 0 (a printed 1 would be a spring of unit stiffness per unit
+inertia). The choice of back-EMF term ``C_E N_v theta'`` is the one that makes the printed a22 follow
+from eq. (5); it is also the back-EMF gain ``N_v C_E`` that appears in the gain formula eq. (19).
+"""
+
+from __future__ import annotations
+
+import equinox as eqx
+import jax.numpy as jnp
+from jax import Array
+
+from jaxdelay.model._checks import check_finite, check_positive, check_vector, is_concrete
+
+_FIELDS = ("R_R", "J_M", "N_v", "C_M", "C_E", "N_m", "F")
+
+
+class DCMotors(eqx.Module):
+    """Parameters of n DC-motor actuators, one entry per joint (SI units).
+
+    Attributes (each shape ``(n,)``):
+        R_R: armature (rotor circuit) resistance [ohm], > 0.
+        J_M: rotor inertia [kg m^2], > 0.
+        N_v: velocity reduction coefficient [-], > 0.
+        C_M: torque constant C_n of eq. (5) [N m / A], > 0.
+        C_E: counter-EMF coefficient [V s / rad], >= 0.
+        N_m: torque reduction coefficient [-], > 0.
+        F: viscous friction coefficient [N m s / rad], >= 0 (Table 2 gives none; default 0).
+    """
+
+    R_R: Array
+    J_M: Array
+    N_v: Array
+    C_M: Array
+    C_E: Array
+    N_m: Array
+    F: Array
+
+    def __init__(self, R_R, J_M, N_v, C_M, C_E, N_m, F=None):
+        values = dict(R_R=R_R, J_M=J_M, N_v=N_v, C_M=C_M, C_E=C_E, N_m=N_m)
+        n = None
+        for name, v in values.items():
+            v = check_vector(f"DCMotors.{name}", v, n)
+            n = v.shape[0]
+            values[name] = v
+        values["F"] = (
+            jnp.zeros(n) if F is None else check_vector("DCMotors.F", F, n)
+        )
+        for name, v in values.items():
+            if is_concrete(v):
+                check_finite(f"DCMotors.{name}", v)
+                check_positive(f"DCMotors.{name}", v, strict=name not in ("C_E", "F"))
+            setattr(self, name, v)
+
+    @property
+    def n(self) -> int:
+        """Number of actuators."""
+        return self.R_R.shape[0]
+
+    def a22(self) -> Array:
+        """Velocity coefficient a22 of eq. (7) [1/s]."""
+        return -(self.F / (self.N_v * self.N_m) + self.C_M * self.C_E / self.R_R) / self.J_M
+
+    def b2(self) -> Array:
+        """Voltage gain b2 of eq. (7) [rad / (V s^2)]."""
+        return self.C_M / (self.N_v * self.J_M * self.R_R)
+
+    def d2(self) -> Array:
+        """Load-torque gain d2 of eq. (7) [rad / (N m s^2)]; negative (a load decelerates)."""
+        return -1.0 / (self.N_v * self.J_M * self.N_m)
+
+    def reflected_inertia(self) -> Array:
+        """Motor inertia seen at the joint, N_v N_m J_M = -1/d2 (the term added to H_ii in eq. 19)."""
+        return self.N_v * self.N_m * self.J_M
+
+    def back_emf_gain(self) -> Array:
+        """Back-EMF voltage per unit joint speed, N_v C_E [V s / rad]."""
+        return self.N_v * self.C_E
+
+    def torque_gain(self) -> Array:
+        """Joint torque per ampere, N_m C_M [N m / A]."""
+        return self.N_m * self.C_M
+
+    def replace(self, **changes) -> DCMotors:
+        """A copy with some parameters changed (validated like the constructor)."""
+        unknown = set(changes) - set(_FIELDS)
+        if unknown:
+            raise ValueError(f"DCMotors.replace: unknown parameter(s) {sorted(unknown)}; "
+                             f"allowed: {list(_FIELDS)}")
+        values = {f: getattr(self, f) for f in _FIELDS}
+        values.update(changes)
+        return DCMotors(**values)
+
+
+def actuator_matrices(motors: DCMotors):
+    """State-space matrices of eq. (6)-(7) for every actuator, with L_R ~ 0.
+
+    Args:
+        motors: the actuator parameters (n joints).
+
+    Returns:
+        ``(A, b, d)`` with shapes ``(n, 2, 2)``, ``(n, 2)``, ``(n, 2)`` such that
+        ``x_i' = A[i] x_i + b[i] U_i + d[i] M_i`` for ``x_i = (theta_i, theta_i')``.
+        ``A[i, 1, 0]`` is 0 (the derivation from eq. 5), not the 1 printed in eq. (7).
+    """
+    n = motors.n
+    zeros, ones = jnp.zeros(n), jnp.ones(n)
+    A = jnp.stack(
+        [jnp.stack([zeros, ones], -1), jnp.stack([zeros, motors.a22()], -1)], axis=-2
+    )
+    b = jnp.stack([zeros, motors.b2()], -1)
+    d = jnp.stack([zeros, motors.d2()], -1)
+    return A, b, d

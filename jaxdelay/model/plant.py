@@ -1,0 +1,96 @@
+"""The manipulator coupled with its DC-motor actuators: eqs. (10)-(11).
+
+State ``x = (q_1, q_1', ..., q_n, q_n')`` (interleaved, as in the paper) and input
+``u = (U_1, ..., U_n)`` motor voltages [V]. Each actuator obeys eq. (6),
+``theta_i'' = a22_i theta_i' + b2_i U_i + d2_i M_i``, with ``theta_i = t_i q_i`` and the actuator
+load ``M_i = tau_gen,i`` (the paper's coupling), and the chain obeys eq. (8),
+``H q'' + h = tau_gen``. Eliminating tau_gen gives
+
+    (T - D H(q)) q'' = a T q' + b U + D h(q, q'),          T = diag(t), D = diag(d2), ...
+
+which is eq. (10)-(11) solved for q''. Eq. (11) as printed, ``A + F (I - H T F)^{-1} H T A``, is
+the same expression for ``q_i = t_i theta_i`` (the push-through identity
+``F (I - H F)^{-1} = (I - F H)^{-1} F`` turns one into the other); the text states
+``theta_i = t_i q_i``. The two readings agree for the default ``t_i = 1``.
+"""
+
+from __future__ import annotations
+
+import equinox as eqx
+import jax.numpy as jnp
+from jax import Array
+
+from jaxdelay.model._checks import check_finite, check_vector, is_concrete
+from jaxdelay.model.actuator import DCMotors
+from jaxdelay.model.chain import OpenChain
+
+
+def split_state(x: Array) -> tuple[Array, Array]:
+    """``x = (q_1, q_1', ..., q_n, q_n')`` -> ``(q, q')``, each ``(..., n)``."""
+    pairs = x.reshape(*x.shape[:-1], -1, 2)
+    return pairs[..., 0], pairs[..., 1]
+
+
+def join_state(q: Array, qd: Array) -> Array:
+    """``(q, q')`` -> interleaved state ``(q_1, q_1', ..., q_n, q_n')``."""
+    return jnp.stack([q, qd], axis=-1).reshape(*q.shape[:-1], -1)
+
+
+class Plant(eqx.Module):
+    """Robot plus actuators, x' = f(x, u) of eq. (10).
+
+    Args:
+        chain: the open kinematic chain (n joints).
+        motors: one DC motor per joint.
+        transfer: ``(n,)`` transfer coefficients t_i with theta_i = t_i q_i [rad per m or
+            rad per rad], nonzero; default 1 (the motor angle equals the joint coordinate,
+            which is what the reflected inertia N_v N_m J_M of eq. 19 assumes).
+    """
+
+    chain: OpenChain
+    motors: DCMotors
+    transfer: Array
+
+    def __init__(self, chain: OpenChain, motors: DCMotors, transfer=None):
+        if not isinstance(chain, OpenChain):
+            raise ValueError(f"chain must be an OpenChain; got {type(chain).__name__}")
+        if not isinstance(motors, DCMotors):
+            raise ValueError(f"motors must be DCMotors; got {type(motors).__name__}")
+        if motors.n != chain.n:
+            raise ValueError(
+                f"motors has {motors.n} actuators but chain has {chain.n} joints; "
+                "one motor per joint is required"
+            )
+        self.chain = chain
+        self.motors = motors
+        if transfer is None:
+            self.transfer = jnp.ones(chain.n)
+        else:
+            self.transfer = check_vector("transfer", transfer, chain.n)
+            check_finite("transfer", self.transfer)
+            if is_concrete(self.transfer) and bool(jnp.any(self.transfer == 0)):
+                raise ValueError(f"transfer must be nonzero; got {self.transfer.tolist()}")
+
+    @property
+    def n(self) -> int:
+        """Number of joints; the state has 2n entries."""
+        return self.chain.n
+
+    def accelerations(self, q: Array, qd: Array, u: Array) -> Array:
+        """q'' ``(n,)`` of the coupled robot-actuator system for voltages ``u`` ``(n,)``."""
+        t = self.transfer
+        d = self.motors.d2()
+        lhs = jnp.diag(t) - d[:, None] * self.chain.inertia_matrix(q)
+        rhs = self.motors.a22() * t * qd + self.motors.b2() * u + d * self.chain.bias_forces(q, qd)
+        return jnp.linalg.solve(lhs, rhs)
+
+    def joint_torques(self, q: Array, qd: Array, u: Array) -> Array:
+        """tau_gen ``(n,)`` that the actuators deliver to the chain (eq. 8's right-hand side)."""
+        return self.chain.inertia_matrix(q) @ self.accelerations(q, qd, u) + self.chain.bias_forces(
+            q, qd
+        )
+
+    def __call__(self, x: Array, u: Array) -> Array:
+        """x' = f(x, u), eq. (10); ``x`` ``(2n,)``, ``u`` ``(n,)`` -> ``(2n,)``."""
+        q, qd = split_state(x)
+        return join_state(qd, self.accelerations(q, qd, u))

@@ -1,0 +1,48 @@
+"""`jaxdelay reproduce`: rebuild the paper's model from its tables and report, number by number.
+
+Sections are built by the functions in :data:`SECTIONS`, in order; later parts of the project
+(simulation, stability) append theirs here.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from jaxdelay.model.presets import PAPER_Q0, paper_plant
+from jaxdelay.paper.actuator_section import actuator_section
+from jaxdelay.paper.gains_section import gains_section
+from jaxdelay.paper.model_section import model_section
+from jaxdelay.report import Report
+
+SECTIONS = {
+    "model": lambda plant: model_section(plant, PAPER_Q0),
+    "actuators": lambda plant: actuator_section(plant.motors),
+    "gains": lambda plant: gains_section(plant, PAPER_Q0),
+}
+
+PREAMBLE = (
+    "Reproduction of Buzurovic et al., *Stability of the Robotic System with Time Delay in Open "
+    "Kinematic Chain Configuration*, from its printed tables. Every number below is computed by "
+    "jaxdelay from Tables 1-2 and the paper's equations; printed values are transcribed from the "
+    "paper. A row *differs* when |computed/printed - 1| > 0.5 % (printed values carry 3-4 "
+    "digits); the *why* column says what would explain it. No computed value is adjusted to "
+    "match a printed one."
+)
+
+
+def build_report(sections=None, plant=None) -> Report:
+    """The reproduction report with the named ``sections`` (default: all, in order)."""
+    plant = paper_plant() if plant is None else plant
+    names = list(SECTIONS) if sections is None else list(sections)
+    unknown = [s for s in names if s not in SECTIONS]
+    if unknown:
+        raise ValueError(f"unknown report section(s) {unknown}; allowed: {list(SECTIONS)}")
+    report = Report("jaxdelay reproduction report", preamble=PREAMBLE)
+    for name in names:
+        report.add(SECTIONS[name](plant))
+    return report
+
+
+def reproduce(out_dir="results", sections=None) -> tuple[Path, Path]:
+    """Build the report and write ``out_dir/report.md`` and ``out_dir/report.json``."""
+    return build_report(sections).write(out_dir)
