@@ -136,8 +136,10 @@ class OpenChain(eqx.Module):
         )
         self.gravity = check_array("gravity", gravity, (3,))
         self.base = check_array("base", base, (3,))
-        for name in ("link_vectors", "com_offsets", "masses", "inertias", "gravity", "base"):
-            check_finite(name, getattr(self, name))
+        for name, attr in (("link_vectors", "link_vectors"), ("com", "com_offsets"),
+                           ("masses", "masses"), ("inertias", "inertias"),
+                           ("gravity", "gravity"), ("base", "base")):
+            check_finite(name, getattr(self, attr))
         check_finite("axes", axes)
         check_positive("masses", self.masses)
         if is_concrete(axes):
@@ -192,9 +194,20 @@ class OpenChain(eqx.Module):
         return -jnp.sum(self.masses * (com @ self.gravity))
 
     def inertia_matrix(self, q: Array) -> Array:
-        """H(q) of eq. (8), ``(n, n)`` [kg or kg m^2]: the Hessian of T with respect to q'."""
-        zero = jnp.zeros_like(q)
-        return jax.hessian(self.kinetic_energy, argnums=1)(q, zero)
+        """H(q) of eq. (8), ``(n, n)`` [kg or kg m^2]: the Hessian of T with respect to q'.
+
+        Computed from the kinematic Jacobians (autodiff of the forward kinematics),
+        H = sum_i m_i Jv_i^T Jv_i + Jw_i^T I_i Jw_i, which is that Hessian term by term and
+        compiles faster than differentiating T twice.
+        """
+        kin = self.forward_kinematics(q)
+        jac = jax.jacfwd(self.forward_kinematics)(q)
+        jv = jac.com  # (links, 3, n)
+        w_hat = jnp.einsum("lji,ljkn->likn", kin.rotations, jac.rotations)
+        jw = jnp.stack([w_hat[:, 2, 1], w_hat[:, 0, 2], w_hat[:, 1, 0]], axis=1)  # (links, 3, n)
+        translational = jnp.einsum("l,lin,lim->nm", self.masses, jv, jv)
+        rotational = jnp.einsum("lin,lij,ljm->nm", jw, self.inertias, jw)
+        return translational + rotational
 
     def bias_forces(self, q: Array, qd: Array) -> Array:
         """h(q, q') of eq. (8), ``(n,)`` [N or N m]: Coriolis/centrifugal plus gravity terms."""

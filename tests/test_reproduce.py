@@ -1,0 +1,54 @@
+"""`jaxdelay reproduce`: report files, structure and the key printed-vs-computed verdicts."""
+
+import json
+
+import pytest
+
+from jaxdelay.cli import main
+from jaxdelay.report import Report, Row, Section
+
+
+@pytest.fixture(scope="module")
+def report_json(tmp_path_factory):
+    out = tmp_path_factory.mktemp("reproduce")
+    assert main(["reproduce", "--out", str(out)]) == 0
+    assert (out / "report.md").read_text().startswith("# jaxdelay reproduction report")
+    assert not [p for p in out.iterdir() if p.name.endswith(".tmp")]
+    return json.loads((out / "report.json").read_text())
+
+
+def _rows(report, key):
+    (section,) = [s for s in report["sections"] if s["key"] == key]
+    return {r["quantity"]: r for r in section["rows"]}, section
+
+
+def test_actuator_verdicts(report_json):
+    rows, section = _rows(report_json, "actuators")
+    assert rows["actuator 1 b2"]["status"] == "reproduced"
+    assert rows["actuator 5 a22"]["status"] == "reproduced"
+    assert rows["actuator 1 d2"]["status"] == "differs"
+    assert "N_v = 973.9" in rows["actuator 4 b2"]["note"]
+    assert any("A_i[1,0] = 1" in f for f in section["findings"])
+
+
+def test_gain_verdicts(report_json):
+    rows, section = _rows(report_json, "gains")
+    kv = rows["joint 1 Kv, critical damping"]
+    assert kv["status"] == "differs" and kv["computed"] < 0 < kv["printed"]
+
+
+def test_report_rows_and_sections():
+    r = Row("x", 2.0, 2.009)
+    assert r.status == "reproduced" and abs(r.ratio - 1.0045) < 1e-12
+    assert Row("x", 2.0, 2.02).status == "differs"
+    assert Row("x", None, 1.0).status == "not printed"
+    rep = Report("t")
+    rep.add(Section("a", "A"))
+    with pytest.raises(ValueError, match="already has a section 'a'"):
+        rep.add(Section("a", "A again"))
+
+
+def test_unknown_section_is_an_error(tmp_path, capsys):
+    assert main(["reproduce", "--out", str(tmp_path), "--sections", "nope"]) == 2
+    assert "unknown report section" in capsys.readouterr().err
+    assert not list(tmp_path.iterdir())
