@@ -14,8 +14,10 @@ def _reproduce(args) -> int:
     print(f"wrote {md} and {js}")
     for s in report.sections:
         c = s.counts()
-        print(f"  {s.title}: {c.get('reproduced', 0)} reproduced, {c.get('differs', 0)} differ, "
-              f"{c.get('not printed', 0)} not printed")
+        print(
+            f"  {s.title}: {c.get('reproduced', 0)} reproduced, {c.get('differs', 0)} differ, "
+            f"{c.get('not printed', 0)} not printed"
+        )
     return 0
 
 
@@ -32,10 +34,16 @@ def build_parser() -> argparse.ArgumentParser:
         description="Rebuild the paper's robot from its tables (the built-in preset), recompute "
         "each printed number and write DIR/report.md and DIR/report.json.",
     )
-    rep.add_argument("--out", default="results", metavar="DIR",
-                     help="output directory (default: results)")
-    rep.add_argument("--sections", nargs="+", default=None, metavar="NAME",
-                     help="only these report sections (default: all)")
+    rep.add_argument(
+        "--out", default="results", metavar="DIR", help="output directory (default: results)"
+    )
+    rep.add_argument(
+        "--sections",
+        nargs="+",
+        default=None,
+        metavar="NAME",
+        help="only these report sections (default: all)",
+    )
     rep.set_defaults(func=_reproduce)
     return parser
 

@@ -41,7 +41,7 @@ def test_inertia_matrix_symmetric_positive_definite(make):
 
 
 def test_planar_two_link_arm_closed_form():
-    """Textbook RR arm in the vertical x-y plane, gravity -y (e.g. Spong, Hutchinson, Vidyasagar)."""
+    """Textbook RR arm in the vertical x-y plane, gravity -y (Spong, Hutchinson, Vidyasagar)."""
     m1, m2, l1, l2, lc1, lc2, I1, I2, g = 1.3, 0.7, 0.5, 0.4, 0.2, 0.15, 0.03, 0.02, 9.81
     inertia = lambda I: np.diag([0.0, 0.0, I])  # noqa: E731  (only the z entry matters)
     chain = OpenChain(
@@ -53,7 +53,10 @@ def test_planar_two_link_arm_closed_form():
         inertias=[inertia(I1), inertia(I2)],
         gravity=(0.0, -g, 0.0),
     )
-    inertia_matrix, bias_forces = eqx.filter_jit(chain.inertia_matrix), eqx.filter_jit(chain.bias_forces)
+    inertia_matrix, bias_forces = (
+        eqx.filter_jit(chain.inertia_matrix),
+        eqx.filter_jit(chain.bias_forces),
+    )
     for _ in range(5):
         q, qd = RNG.uniform(-3, 3, 2), RNG.uniform(-2, 2, 2)
         c2 = np.cos(q[1])
@@ -75,7 +78,7 @@ def test_planar_two_link_arm_closed_form():
 
 
 def test_cartesian_gantry_closed_form():
-    """Two prismatic joints with axes at angle phi: H = [[m1+m2, m2 cos phi], [., m2]], h = -m g.e"""
+    """Two prismatic joints, axes at angle phi: H = [[m1+m2, m2 cos phi], [., m2]], h = gravity."""
     phi, m1, m2 = 0.7, 1.5, 0.4
     chain = OpenChain(
         "PP",

@@ -18,10 +18,17 @@ from jaxdelay.paper.printed import TABLE4
 
 
 def _one_joint(mass=2.0):
-    chain = OpenChain("P", axes=[[1, 0, 0]], link_vectors=[[0.1, 0, 0]], com=[[0.05, 0, 0]],
-                      masses=[mass], gravity=(0, 0, -9.81))
-    motors = DCMotors(R_R=[2.0], J_M=[1e-5], N_v=[20.0], C_M=[0.05], C_E=[0.05], N_m=[20.0],
-                      F=[1e-4])
+    chain = OpenChain(
+        "P",
+        axes=[[1, 0, 0]],
+        link_vectors=[[0.1, 0, 0]],
+        com=[[0.05, 0, 0]],
+        masses=[mass],
+        gravity=(0, 0, -9.81),
+    )
+    motors = DCMotors(
+        R_R=[2.0], J_M=[1e-5], N_v=[20.0], C_M=[0.05], C_E=[0.05], N_m=[20.0], F=[1e-4]
+    )
     return Plant(chain, motors)
 
 
@@ -42,7 +49,9 @@ def test_critical_damping_gives_double_pole_at_half_omega0(omega0):
     np.testing.assert_allclose(eig, [-omega0 / 2, -omega0 / 2], rtol=1e-6)
     np.testing.assert_allclose(
         np.sort_complex(np.asarray(decoupled_joint_poles(Kp, Kv, H, plant.motors))[0]),
-        [-omega0 / 2, -omega0 / 2], rtol=1e-6)
+        [-omega0 / 2, -omega0 / 2],
+        rtol=1e-6,
+    )
 
 
 def test_kp_formula_by_hand_and_inverse():
@@ -50,14 +59,16 @@ def test_kp_formula_by_hand_and_inverse():
     H = jnp.asarray([1.01, 0.81, 0.0157, 0.11, 5e-7])
     Kp = kp_eq19(H, m, 100.0)
     # joint 1 by hand: (50)^2 (1.01 + 473*115*6.5e-6) * 8.4 / (115 * 2.02e4)
-    np.testing.assert_allclose(Kp[0], 2500 * (1.01 + 473 * 115 * 6.5e-6) * 8.4 / (115 * 2.02e4),
-                               rtol=1e-14)
+    np.testing.assert_allclose(
+        Kp[0], 2500 * (1.01 + 473 * 115 * 6.5e-6) * 8.4 / (115 * 2.02e4), rtol=1e-14
+    )
     np.testing.assert_allclose(omega0_from_kp(Kp, H, m), 100.0, rtol=1e-14)
     # the printed Kv with F = 0: 2 sqrt(Kp J R) / (N_m C_M) - N_v C_E
     _, kv = eq19_gains_printed(H, m, 100.0)
     J = 1.01 + 473 * 115 * 6.5e-6
-    np.testing.assert_allclose(kv[0], 2 * np.sqrt(float(Kp[0]) * J * 8.4) / (115 * 2.02e4)
-                               - 473 * 2.12e-3, rtol=1e-12)
+    np.testing.assert_allclose(
+        kv[0], 2 * np.sqrt(float(Kp[0]) * J * 8.4) / (115 * 2.02e4) - 473 * 2.12e-3, rtol=1e-12
+    )
 
 
 def test_paper_motors_need_negative_kv_and_default_clips():
@@ -76,10 +87,14 @@ def test_poles_match_numpy_roots():
     poles = np.asarray(decoupled_joint_poles(Kp, Kv, H, m))
     g = np.asarray(m.R_R / (m.N_m * m.C_M))
     for i in range(5):
-        coeffs = [float((H[i] + m.reflected_inertia()[i]) * g[i]),
-                  float(m.back_emf_gain()[i] + Kv[i]), float(Kp[i])]
-        np.testing.assert_allclose(np.sort_complex(poles[i]), np.sort_complex(np.roots(coeffs)),
-                                   rtol=1e-9)
+        coeffs = [
+            float((H[i] + m.reflected_inertia()[i]) * g[i]),
+            float(m.back_emf_gain()[i] + Kv[i]),
+            float(Kp[i]),
+        ]
+        np.testing.assert_allclose(
+            np.sort_complex(poles[i]), np.sort_complex(np.roots(coeffs)), rtol=1e-9
+        )
 
 
 def test_gain_validation():

@@ -93,11 +93,19 @@ def test_jacobian_matches_finite_differences_and_vmaps(plant):
 
 
 def test_plant_validation():
-    chain3 = OpenChain("PRP", axes=np.eye(3), link_vectors=np.eye(3), com=0.5 * np.eye(3),
-                       masses=[1.0, 1.0, 1.0])
+    chain3 = OpenChain(
+        "PRP", axes=np.eye(3), link_vectors=np.eye(3), com=0.5 * np.eye(3), masses=[1.0, 1.0, 1.0]
+    )
     with pytest.raises(ValueError, match="motors has 5 actuators but chain has 3 joints"):
         Plant(chain3, paper_motors())
     with pytest.raises(ValueError, match="transfer must be nonzero"):
         Plant(paper_chain(), paper_motors(), transfer=[1, 1, 0, 1, 1])
     with pytest.raises(ValueError, match="chain must be an OpenChain"):
         Plant("robot", paper_motors())
+    plant = paper_plant()
+    with pytest.raises(ValueError, match=r"x must have shape \(10,\)"):
+        plant(jnp.zeros(5), jnp.zeros(5))
+    with pytest.raises(ValueError, match=r"u must have shape \(5,\)"):
+        plant(jnp.zeros(10), jnp.zeros(4))
+    with pytest.raises(ValueError, match=r"q must have shape \(5,\)"):
+        plant.chain.inertia_matrix(jnp.zeros(3))

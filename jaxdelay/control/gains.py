@@ -101,7 +101,7 @@ def omega0_from_kp(Kp: Array, H_diag: Array, motors: DCMotors) -> Array:
 
 
 def decoupled_joint_poles(Kp: Array, Kv: Array, H_diag: Array, motors: DCMotors) -> Array:
-    """Closed-loop poles ``(n, 2)`` [1/s] of each decoupled joint under U = -Kp q - Kv q' (no delay).
+    """Closed-loop poles ``(n, 2)`` [1/s] of each decoupled joint, U = -Kp q - Kv q', no delay.
 
     Roots of J_eff R_R/(N_m C_M) s^2 + (F R_R/(N_m C_M) + N_v C_E + Kv) s + Kp, the slow root first.
     """

@@ -20,7 +20,7 @@ def float_dtype():
 
 
 def warn_if_float32(where: str) -> None:
-    """Warn once per call site when float64 is off: the paper's actuator poles (~1e7 1/s) need it."""
+    """Warn when float64 is off: the paper's actuator poles (~1e7 1/s) need it."""
     if float_dtype() != jnp.float64:
         warnings.warn(
             f"{where}: float64 is disabled, so computations run in float32, which cannot "
@@ -35,7 +35,9 @@ def check_array(name: str, value, shape: tuple) -> jax.Array:
     try:
         arr = jnp.asarray(value, dtype=float_dtype())
     except (TypeError, ValueError) as e:
-        raise ValueError(f"{name} must be a real array of shape {_fmt(shape)}; got {value!r}") from e
+        raise ValueError(
+            f"{name} must be a real array of shape {_fmt(shape)}; got {value!r}"
+        ) from e
     ok = arr.ndim == len(shape) and all(s is None or s == a for s, a in zip(shape, arr.shape))
     if not ok:
         raise ValueError(f"{name} must have shape {_fmt(shape)}; got shape {tuple(arr.shape)}")
@@ -68,4 +70,9 @@ def check_positive(name: str, arr, strict: bool = True) -> None:
 
 
 def _fmt(shape: tuple) -> str:
-    return "(" + ", ".join("n" if s is None else str(s) for s in shape) + ("," if len(shape) == 1 else "") + ")"
+    return (
+        "("
+        + ", ".join("n" if s is None else str(s) for s in shape)
+        + ("," if len(shape) == 1 else "")
+        + ")"
+    )

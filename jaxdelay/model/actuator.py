@@ -18,7 +18,7 @@ Eliminating I_R gives the second-order state-space model of eq. (6)-(7) for x_i 
 
 This is exactly eq. (7) as printed except for entry A_i[1, 0], printed as 1: eq. (5) has no
 theta term, so the derivation gives 0 (a printed 1 would be a spring of unit stiffness per unit
-inertia). The choice of back-EMF term ``C_E N_v theta'`` is the one that makes the printed a22 follow
+inertia). The back-EMF term ``C_E N_v theta'`` is the choice that makes the printed a22 follow
 from eq. (5); it is also the back-EMF gain ``N_v C_E`` that appears in the gain formula eq. (19).
 """
 
@@ -61,9 +61,7 @@ class DCMotors(eqx.Module):
             v = check_vector(f"DCMotors.{name}", v, n)
             n = v.shape[0]
             values[name] = v
-        values["F"] = (
-            jnp.zeros(n) if F is None else check_vector("DCMotors.F", F, n)
-        )
+        values["F"] = jnp.zeros(n) if F is None else check_vector("DCMotors.F", F, n)
         for name, v in values.items():
             if is_concrete(v):
                 check_finite(f"DCMotors.{name}", v)
@@ -88,7 +86,7 @@ class DCMotors(eqx.Module):
         return -1.0 / (self.N_v * self.J_M * self.N_m)
 
     def reflected_inertia(self) -> Array:
-        """Motor inertia seen at the joint, N_v N_m J_M = -1/d2 (the term added to H_ii in eq. 19)."""
+        """Motor inertia seen at the joint, N_v N_m J_M = -1/d2 (added to H_ii in eq. 19)."""
         return self.N_v * self.N_m * self.J_M
 
     def back_emf_gain(self) -> Array:
@@ -103,8 +101,10 @@ class DCMotors(eqx.Module):
         """A copy with some parameters changed (validated like the constructor)."""
         unknown = set(changes) - set(_FIELDS)
         if unknown:
-            raise ValueError(f"DCMotors.replace: unknown parameter(s) {sorted(unknown)}; "
-                             f"allowed: {list(_FIELDS)}")
+            raise ValueError(
+                f"DCMotors.replace: unknown parameter(s) {sorted(unknown)}; "
+                f"allowed: {list(_FIELDS)}"
+            )
         values = {f: getattr(self, f) for f in _FIELDS}
         values.update(changes)
         return DCMotors(**values)
@@ -123,9 +123,7 @@ def actuator_matrices(motors: DCMotors):
     """
     n = motors.n
     zeros, ones = jnp.zeros(n), jnp.ones(n)
-    A = jnp.stack(
-        [jnp.stack([zeros, ones], -1), jnp.stack([zeros, motors.a22()], -1)], axis=-2
-    )
+    A = jnp.stack([jnp.stack([zeros, ones], -1), jnp.stack([zeros, motors.a22()], -1)], axis=-2)
     b = jnp.stack([zeros, motors.b2()], -1)
     d = jnp.stack([zeros, motors.d2()], -1)
     return A, b, d

@@ -132,13 +132,20 @@ class OpenChain(eqx.Module):
         self.com_offsets = check_array("com", com, (n, 3))
         self.masses = check_vector("masses", masses, n)
         self.inertias = (
-            jnp.zeros((n, 3, 3)) if inertias is None else check_array("inertias", inertias, (n, 3, 3))
+            jnp.zeros((n, 3, 3))
+            if inertias is None
+            else check_array("inertias", inertias, (n, 3, 3))
         )
         self.gravity = check_array("gravity", gravity, (3,))
         self.base = check_array("base", base, (3,))
-        for name, attr in (("link_vectors", "link_vectors"), ("com", "com_offsets"),
-                           ("masses", "masses"), ("inertias", "inertias"),
-                           ("gravity", "gravity"), ("base", "base")):
+        for name, attr in (
+            ("link_vectors", "link_vectors"),
+            ("com", "com_offsets"),
+            ("masses", "masses"),
+            ("inertias", "inertias"),
+            ("gravity", "gravity"),
+            ("base", "base"),
+        ):
             check_finite(name, getattr(self, attr))
         check_finite("axes", axes)
         check_positive("masses", self.masses)
@@ -157,6 +164,8 @@ class OpenChain(eqx.Module):
 
     def forward_kinematics(self, q: Array) -> Kinematics:
         """Positions and orientations of every link frame at configuration ``q`` ``(n,)``."""
+        if jnp.shape(q) != (self.n,):
+            raise ValueError(f"q must have shape ({self.n},); got shape {jnp.shape(q)}")
         origin = self.base
         rot = jnp.eye(3, dtype=self.base.dtype)
         origins, rotations, coms = [origin], [], []

@@ -92,5 +92,14 @@ class Plant(eqx.Module):
 
     def __call__(self, x: Array, u: Array) -> Array:
         """x' = f(x, u), eq. (10); ``x`` ``(2n,)``, ``u`` ``(n,)`` -> ``(2n,)``."""
+        if jnp.shape(x) != (2 * self.n,):
+            raise ValueError(
+                f"x must have shape ({2 * self.n},) = (q1, q1', ..., q{self.n}, "
+                f"q{self.n}'); got shape {jnp.shape(x)}"
+            )
+        if jnp.shape(u) != (self.n,):
+            raise ValueError(
+                f"u must have shape ({self.n},) (one voltage per joint); got shape {jnp.shape(u)}"
+            )
         q, qd = split_state(x)
         return join_state(qd, self.accelerations(q, qd, u))

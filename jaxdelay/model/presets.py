@@ -95,12 +95,15 @@ def paper_motors(friction=None, **overrides) -> DCMotors:
     rows = {k: jnp.asarray(v, dtype=float) for k, v in TABLE2.items()}
     unknown = set(overrides) - set(rows)
     if unknown:
-        raise ValueError(f"paper_motors: unknown Table 2 row(s) {sorted(unknown)}; "
-                         f"allowed: {sorted(rows)}")
+        raise ValueError(
+            f"paper_motors: unknown Table 2 row(s) {sorted(unknown)}; allowed: {sorted(rows)}"
+        )
     rows.update({k: jnp.asarray(v, dtype=float) for k, v in overrides.items()})
     return DCMotors(**rows, F=friction)
 
 
-def paper_plant(link_radius: float = 0.01, friction=None, transfer=None, gravity=(0.0, 0.0, -9.81)) -> Plant:
+def paper_plant(
+    link_radius: float = 0.01, friction=None, transfer=None, gravity=(0.0, 0.0, -9.81)
+) -> Plant:
     """The paper's coupled robot-plus-actuator plant, eq. (10), from Tables 1 and 2."""
     return Plant(paper_chain(link_radius, gravity), paper_motors(friction), transfer)

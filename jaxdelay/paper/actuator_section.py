@@ -88,8 +88,11 @@ def actuator_section(motors: DCMotors) -> Section:
         "Table 2 as transcribed (SI units) with the derived reflected inertia N_v N_m J_M",
         ["actuator", *_PARAMS, "N_v N_m J_M"],
         [
-            [i + 1, *(float(getattr(motors, k)[i]) for k in _PARAMS),
-             float(motors.reflected_inertia()[i])]
+            [
+                i + 1,
+                *(float(getattr(motors, k)[i]) for k in _PARAMS),
+                float(motors.reflected_inertia()[i]),
+            ]
             for i in range(n)
         ],
     )
@@ -122,10 +125,8 @@ def _common_substitution(candidates_per_joint):
     for cands in candidates_per_joint:
         for c in cands:
             if len(c["changes"]) == 1:
-                (name, ch), = c["changes"].items()
+                ((name, ch),) = c["changes"].items()
                 if ch["equals"]:
                     seen[(name, ch["equals"])] = seen.get((name, ch["equals"]), 0) + 1
     best = max(seen.items(), key=lambda kv: kv[1], default=None)
     return best[0] if best and best[1] >= 2 else None
-
-

@@ -37,13 +37,23 @@ def gains_section(plant: Plant, q_design) -> Section:
     rows = []
     for i in range(n):
         rows.append(
-            Row(f"joint {i + 1} Kv, eq. (19) as printed", TABLE4["Kv"][i], kv_as_printed[i],
-                _kv_unit(plant, i), note="negative: sqrt(...)/(N_m C_M) is ~1e-4, so -N_v C_E dominates")
+            Row(
+                f"joint {i + 1} Kv, eq. (19) as printed",
+                TABLE4["Kv"][i],
+                kv_as_printed[i],
+                _kv_unit(plant, i),
+                note="negative: sqrt(...)/(N_m C_M) is ~1e-4, so -N_v C_E dominates",
+            )
         )
     for i in range(n):
         rows.append(
-            Row(f"joint {i + 1} Kv, critical damping", TABLE4["Kv"][i], kv_crit[i],
-                _kv_unit(plant, i), note="negative: the motor's back-EMF N_v C_E already over-damps the joint")
+            Row(
+                f"joint {i + 1} Kv, critical damping",
+                TABLE4["Kv"][i],
+                kv_crit[i],
+                _kv_unit(plant, i),
+                note="negative: the motor's back-EMF N_v C_E already over-damps the joint",
+            )
         )
 
     poles = np.asarray(decoupled_joint_poles(Kp, Kv_printed, H_diag, motors))
@@ -53,17 +63,47 @@ def gains_section(plant: Plant, q_design) -> Section:
         Table(
             "Eq. (19) inverted: omega0 that gives each printed Kp, with H_ii at q0 and with H_ii "
             "dropped (motor inertia only)",
-            ["joint", "H_ii(q0)", "N_v N_m J_M", "Kp (Table 4)", "omega0, J_eff = H_ii + NvNmJM",
-             "omega0, J_eff = NvNmJM"],
-            [[i + 1, float(H_diag[i]), float(motors.reflected_inertia()[i]), float(Kp[i]),
-              float(w_full[i]), float(w_motor[i])] for i in range(n)],
+            [
+                "joint",
+                "H_ii(q0)",
+                "N_v N_m J_M",
+                "Kp (Table 4)",
+                "omega0, J_eff = H_ii + NvNmJM",
+                "omega0, J_eff = NvNmJM",
+            ],
+            [
+                [
+                    i + 1,
+                    float(H_diag[i]),
+                    float(motors.reflected_inertia()[i]),
+                    float(Kp[i]),
+                    float(w_full[i]),
+                    float(w_motor[i]),
+                ]
+                for i in range(n)
+            ],
         ),
         Table(
             "Decoupled joint closed-loop poles under Table 4's gains (no delay), read in SI units",
-            ["joint", "N_v C_E", "slow pole (Kv printed)", "fast pole (Kv printed)",
-             "slow pole (Kv = 0)", "time constant, Kv printed [s]"],
-            [[i + 1, float(emf[i]), float(poles[i, 0].real), float(poles[i, 1].real),
-              float(poles0[i, 0].real), float(-1.0 / poles[i, 0].real)] for i in range(n)],
+            [
+                "joint",
+                "N_v C_E",
+                "slow pole (Kv printed)",
+                "fast pole (Kv printed)",
+                "slow pole (Kv = 0)",
+                "time constant, Kv printed [s]",
+            ],
+            [
+                [
+                    i + 1,
+                    float(emf[i]),
+                    float(poles[i, 0].real),
+                    float(poles[i, 1].real),
+                    float(poles0[i, 0].real),
+                    float(-1.0 / poles[i, 0].real),
+                ]
+                for i in range(n)
+            ],
         ),
     ]
     spread = float(np.max(w_full) / np.min(w_full))

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import equinox as eqx
 import jax.numpy as jnp
 import numpy as np
 
@@ -13,9 +14,8 @@ def model_section(plant: Plant, q0) -> Section:
     """Forward kinematics, H(q0) and h(q0, 0) of the preset chain, for the reader to check."""
     chain = plant.chain
     q0 = jnp.asarray(q0, dtype=float)
-    kin = chain.forward_kinematics(q0)
-    H = np.asarray(chain.inertia_matrix(q0))
-    h = np.asarray(chain.bias_forces(q0, jnp.zeros_like(q0)))
+    kin, H, h = _evaluate(chain, q0)
+    H, h = np.asarray(H), np.asarray(h)
     n = chain.n
     return Section(
         key="model",
@@ -31,8 +31,11 @@ def model_section(plant: Plant, q0) -> Section:
             Table(
                 "Joint origins and centres of mass at q0 [m]",
                 ["joint", "type", "origin", "centre of mass"],
-                [[i + 1, chain.joint_types[i], _vec(kin.joint_origins[i]), _vec(kin.com[i])]
-                 for i in range(n)] + [["end effector", "", _vec(kin.end_effector), ""]],
+                [
+                    [i + 1, chain.joint_types[i], _vec(kin.joint_origins[i]), _vec(kin.com[i])]
+                    for i in range(n)
+                ]
+                + [["end effector", "", _vec(kin.end_effector), ""]],
             ),
             Table(
                 "H(q0) (eq. 8) and h(q0, 0) (gravity only)",
@@ -45,3 +48,12 @@ def model_section(plant: Plant, q0) -> Section:
 
 def _vec(v) -> str:
     return "(" + ", ".join(f"{float(x):.4g}" for x in v) + ")"
+
+
+@eqx.filter_jit
+def _evaluate(chain, q0):
+    return (
+        chain.forward_kinematics(q0),
+        chain.inertia_matrix(q0),
+        chain.bias_forces(q0, jnp.zeros_like(q0)),
+    )
