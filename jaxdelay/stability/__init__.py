@@ -1,0 +1,46 @@
+"""Stability of the linear delay system (21): ``x'(t) = A0 x(t) + A1 x(t - tau)``.
+
+* :func:`theorem1` -- the paper's Theorem 1 (eq. 23), both readings of Pi.
+* :func:`rightmost_roots`, :func:`spectral_abscissa` -- exact spectrum (pseudospectral generator
+  discretisation + Newton polish), differentiable by the implicit-function theorem.
+* :func:`critical_delay` -- smallest delay at which stability is lost.
+"""
+
+from jaxdelay.stability.critical_delay import (
+    CriticalDelayResult,
+    critical_delay,
+    critical_delay_info,
+    deflate_structural_zeros,
+)
+from jaxdelay.stability.paper_matrices import paper_matrices, paper_theorem1_check
+from jaxdelay.stability.spectrum import (
+    RootsResult,
+    characteristic_matrix,
+    generator_eigenvalues,
+    generator_matrix,
+    polish_root,
+    rightmost_roots,
+    rightmost_roots_info,
+    spectral_abscissa,
+)
+from jaxdelay.stability.theorem1 import Theorem1Result, pi_matrix, theorem1
+
+__all__ = [
+    "CriticalDelayResult",
+    "RootsResult",
+    "Theorem1Result",
+    "characteristic_matrix",
+    "critical_delay",
+    "critical_delay_info",
+    "deflate_structural_zeros",
+    "generator_eigenvalues",
+    "generator_matrix",
+    "paper_matrices",
+    "paper_theorem1_check",
+    "pi_matrix",
+    "polish_root",
+    "rightmost_roots",
+    "rightmost_roots_info",
+    "spectral_abscissa",
+    "theorem1",
+]

@@ -1,0 +1,391 @@
+r"""Characteristic roots of the linear delay system (21): ``x'(t) = A0 x(t) + A1 x(t - tau)``.
+
+The roots are the solutions ``s`` of ``det M(s) = 0`` with the characteristic matrix
+
+.. math:: M(s) = s I - A_0 - A_1 e^{-s\tau}.
+
+Method
+------
+1. **Generator discretisation** (Breda, Maset & Vermiglio, SIAM J. Sci. Comput. 27 (2005);
+   "TRACE-DDE"). The infinitesimal generator of the solution semigroup acts on functions on
+   ``[-tau, 0]``. Time is scaled by ``tau`` (``theta = tau * th``, ``th`` in ``[-1, 0]``, and
+   ``s~ = s * tau``) and the generator is collocated at the ``N + 1`` Chebyshev extremal points
+   (``th_j = (cos(j pi / N) - 1) / 2``, so ``th_0 = 0`` and ``th_N = -1``). Rows ``1..N`` are the
+   scaled spectral derivative ``2 D``; row block 0 is the splicing condition
+   ``u'(0) = tau A0 u(0) + tau A1 u(-1)``. The eigenvalues of this ``n (N + 1)`` square matrix,
+   divided by ``tau``, approximate the characteristic roots. Scaling by ``tau`` makes the matrix
+   independent of the delay's units and keeps the derivative block ``O(N^2)``.
+2. **Newton polish** of the rightmost candidates on ``det M(s) = 0`` with the trace formula
+   ``s <- s - 1 / tr(M(s)^{-1} M'(s))``, ``M'(s) = I + tau A1 e^{-s tau}`` (quadratic for a simple
+   root; it does not jump between roots the way singular-vector updates do when an (almost)
+   singular direction of ``M`` belongs to another, nearby root).
+3. **Checks** on each polished root: the relative backward error
+   ``sigma_min(M(s)) / (|s| + ||A0||_2 + ||A1||_2 |e^{-s tau}|)`` and the size of the last Newton
+   step. A root that fails either test is flagged ``converged = False``; a polish that landed on
+   a root already found (from a spurious candidate) is flagged ``duplicate = True``. Neither is
+   ever reported by :func:`rightmost_roots` or :func:`spectral_abscissa` as a root.
+4. **Derivatives** of a simple root by the implicit-function theorem. With right/left null
+   vectors ``v``, ``w`` of ``M(s)`` (``M v = 0``, ``w^H M = 0``), differentiating
+   ``w^H M(s(p), p) v = 0`` gives
+
+   .. math:: ds = \frac{w^H\,(dA_0 + e^{-s\tau} dA_1 - s e^{-s\tau} A_1\, d\tau)\, v}
+                        {w^H\,(I + \tau e^{-s\tau} A_1)\, v},
+
+   since ``dM/dA0 = -dA0``, ``dM/dA1 = -e^{-s tau} dA1``, ``dM/dtau = s e^{-s tau} A1``.
+   These are installed with ``jax.custom_jvp`` (so ``jvp``, ``grad``, ``jit`` and ``vmap`` all
+   work); the eigen-solver is never differentiated. Non-simple roots get NaN tangents.
+
+Choice of ``N`` (stiff systems)
+-------------------------------
+In scaled time the collocation resolves roots with ``|s tau| <~ N`` (empirically
+``|s tau| <~ 0.8 N`` to 1e-9 backward error before polishing); beyond that the matrix has
+spurious eigenvalues, typically a pair at the top of the resolved range, which may even lie
+slightly to the right of the true roots. They are harmless here because every candidate is
+polished and checked on the exact characteristic equation: Newton either moves a spurious
+candidate onto a true root (reported once) or it fails the checks.
+
+For the paper's printed A_L0, A_L1 (entries up to 4.2e6 1/s, tau = 0.2 s, so ``|a tau|`` up to
+8.4e5) the fast modes (eigenvalues of A0 near -4e6) are irrelevant to stability: their root
+chains satisfy ``|s - a| = |b| e^{-Re(s) tau}`` and lie far left or on chains with
+``Re s ~ -14 ... -19``; the rightmost roots are ``s ~ 1.8e-6`` (real), three exact zeros (the
+zero columns 1, 3, 9) and a near-neutral chain ``s ~ -2e-5 + i (2k+1) pi / tau`` created by row 6
+(``a = b = -4.6e4``). These have ``|s tau| <~ 10`` and are resolved from ``N = 20`` on; the
+default ``N = 24`` resolves the first ~6 pairs of the chain. The large entries only enter the
+single splicing block row; LAPACK's balancing in ``geev`` copes with the resulting scale
+spread (no shift or further scaling was needed in tests).
+
+``tau = 0`` reduces to ``eig(A0 + A1)`` (polished on ``det(sI - A0 - A1) = 0``).
+"""
+
+from __future__ import annotations
+
+from functools import partial
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax import Array
+
+from jaxdelay.stability.validate import check_delay, check_k, check_system
+
+__all__ = [
+    "RootsResult",
+    "chebyshev_nodes",
+    "characteristic_matrix",
+    "generator_matrix",
+    "generator_eigenvalues",
+    "polish_root",
+    "rightmost_roots",
+    "rightmost_roots_info",
+    "spectral_abscissa",
+]
+
+DEFAULT_N = 24
+DEFAULT_NEWTON_ITERS = 30
+BACKWARD_TOL = 1e-12
+STEP_RTOL = 1e-8
+
+
+def chebyshev_nodes(N: int) -> tuple[np.ndarray, np.ndarray]:
+    """Chebyshev extremal points ``x_j = cos(j pi / N)`` and the differentiation matrix ``D``.
+
+    Returns ``(x, D)`` with shapes ``(N + 1,)`` and ``(N + 1, N + 1)`` (NumPy, float64): the
+    standard spectral differentiation matrix on ``[-1, 1]`` (negative-sum trick on the diagonal).
+    """
+    if N < 1:
+        raise ValueError(f"N must be >= 1; got {N}.")
+    j = np.arange(N + 1)
+    x = np.cos(np.pi * j / N)
+    c = np.ones(N + 1)
+    c[0] = c[-1] = 2.0
+    c = c * (-1.0) ** j
+    dx = x[:, None] - x[None, :]
+    D = np.outer(c, 1.0 / c) / (dx + np.eye(N + 1))
+    D = D - np.diag(D.sum(axis=1))
+    return x, D
+
+
+def generator_matrix(A0: Array, A1: Array, tau: Array, N: int = DEFAULT_N) -> Array:
+    """Scaled pseudospectral generator matrix, shape ``(n (N + 1), n (N + 1))``.
+
+    Its eigenvalues are ``s * tau`` for the approximate characteristic roots ``s`` of eq. (21).
+    The state is ordered node-major (``u[j * n + i]`` = component ``i`` at node ``th_j``).
+
+    Args:
+        A0, A1: ``(n, n)`` matrices of eq. (21) (units 1/s).
+        tau: delay in seconds (scalar, > 0 for a meaningful result).
+        N: Chebyshev degree (static).
+    """
+    n = A0.shape[0]
+    _, D = chebyshev_nodes(N)
+    eye = jnp.eye(n, dtype=A0.dtype)
+    G = jnp.kron(jnp.asarray(2.0 * D, dtype=A0.dtype), eye)
+    top = jnp.zeros((n, n * (N + 1)), dtype=A0.dtype)
+    top = top.at[:, :n].set(tau * A0).at[:, n * N :].set(tau * A1)
+    return G.at[:n, :].set(top)
+
+
+def generator_eigenvalues(A0: Array, A1: Array, tau: Array, N: int = DEFAULT_N) -> Array:
+    """Candidate roots ``s`` (complex, ``(n (N + 1),)``, unsorted) from the discretised generator.
+
+    For ``tau == 0`` the first ``n`` entries are ``eig(A0 + A1)`` and the rest NaN.
+    """
+    n = A0.shape[0]
+    pos = tau > 0
+    tau_safe = jnp.where(pos, tau, 1.0)
+    ev = jnp.linalg.eig(generator_matrix(A0, A1, tau_safe, N))[0] / tau_safe
+    ev0 = jnp.linalg.eig(A0 + A1)[0]
+    pad = jnp.full((n * N,), jnp.nan, dtype=ev0.dtype)
+    return jnp.where(pos, ev, jnp.concatenate([ev0, pad]))
+
+
+def characteristic_matrix(s: Array, A0: Array, A1: Array, tau: Array) -> tuple[Array, Array]:
+    """``M(s) = s I - A0 - A1 e^{-s tau}`` and ``M'(s) = I + tau A1 e^{-s tau}``.
+
+    Both ``(n, n)`` complex; ``s`` in 1/s, ``tau`` in s.
+    """
+    n = A0.shape[0]
+    e = jnp.exp(-s * tau)
+    eye = jnp.eye(n, dtype=s.dtype)
+    return s * eye - A0 - A1 * e, eye + tau * A1 * e
+
+
+def _norm2(A: Array) -> Array:
+    return jnp.linalg.norm(A, ord=2)
+
+
+def polish_root(
+    s0: Array, A0: Array, A1: Array, tau: Array, iters: int = DEFAULT_NEWTON_ITERS
+) -> tuple[Array, Array]:
+    """Newton polish of one candidate ``s0`` on ``det M(s) = 0``.
+
+    Returns ``(s, last_step)`` (complex scalars). Uses ``s <- s - 1 / tr(M^{-1} M')``; a
+    non-finite step (``M`` exactly singular: ``s`` is a root to working precision) stops it.
+    """
+
+    def body(_, carry):
+        s, _step = carry
+        M, dM = characteristic_matrix(s, A0, A1, tau)
+        t = jnp.trace(jnp.linalg.solve(M, dM))
+        step = 1.0 / t
+        ok = jnp.isfinite(step)
+        step = jnp.where(ok, step, 0.0)
+        return s - step, step
+
+    s0 = jnp.asarray(s0, dtype=jnp.result_type(s0, 1j))
+    return jax.lax.fori_loop(0, iters, body, (s0, jnp.zeros_like(s0)))
+
+
+def _root_diagnostics(s, A0, A1, tau, nA0, nA1):
+    """Backward error, singular values, null vectors and IFT denominator at ``s``."""
+    M, dM = characteristic_matrix(s, A0, A1, tau)
+    U, sv, Vh = jnp.linalg.svd(M)
+    scale = jnp.abs(s) + nA0 + nA1 * jnp.abs(jnp.exp(-s * tau))
+    v = jnp.conj(Vh[-1])  # right null vector: M v = sv[-1] U[:, -1]
+    w = U[:, -1]  # left null vector: w^H M = sv[-1] Vh[-1]
+    den = jnp.vdot(w, dM @ v)
+    return sv / scale, v, w, den
+
+
+class RootsResult(eqx.Module):
+    """Polished rightmost characteristic roots of eq. (21).
+
+    Attributes:
+        roots: ``(k,)`` complex, 1/s. Converged, non-duplicate roots first, sorted by real part
+            descending; the remaining slots hold the best unconverged iterates (flagged).
+        converged: ``(k,)`` bool; True where the root passed both checks and is not a duplicate.
+        residuals: ``(k,)`` relative backward error ``sigma_min(M(s)) / (|s| + ||A0|| +
+            ||A1|| |e^{-s tau}|)``.
+        last_step: ``(k,)`` modulus of the final Newton step (an estimate of the error).
+        simple: ``(k,)`` bool; True where ``M(s)`` has a one-dimensional null space with a
+            clear singular-value gap (the IFT derivative is then valid).
+        abscissa: scalar, the real part of the rightmost converged root (NaN if none).
+        unconverged_right: scalar bool, True if some polished candidate that failed the checks
+            lies to the right of ``abscissa`` (then ``abscissa`` may be an underestimate).
+        candidates: ``(n (N + 1),)`` raw generator eigenvalues (unpolished), 1/s.
+        N: Chebyshev degree used (static).
+    """
+
+    roots: Array
+    converged: Array
+    residuals: Array
+    last_step: Array
+    simple: Array
+    abscissa: Array
+    unconverged_right: Array
+    candidates: Array
+    N: int = eqx.field(static=True)
+
+
+def _n_polish(k: int, n: int, total: int) -> int:
+    return min(total, k + max(2 * n, 8))
+
+
+def _compute(A0, A1, tau, k, N, iters):
+    """Primal computation shared by the custom-JVP functions (no input checks)."""
+    n = A0.shape[0]
+    cands = generator_eigenvalues(A0, A1, tau, N)
+    total = cands.shape[0]
+    m = _n_polish(k, n, total)
+    key = jnp.where(jnp.isnan(cands.real), -jnp.inf, cands.real)
+    idx = jnp.argsort(-key)[:m]
+    start = cands[idx]
+    s, step = jax.vmap(lambda c: polish_root(c, A0, A1, tau, iters))(start)
+    nA0, nA1 = _norm2(A0), _norm2(A1)
+    rel_sv, v, w, den = jax.vmap(lambda z: _root_diagnostics(z, A0, A1, tau, nA0, nA1))(s)
+    resid = rel_sv[:, -1]
+    astep = jnp.abs(step)
+    finite = jnp.isfinite(s) & jnp.isfinite(resid)
+    ok = finite & (resid <= BACKWARD_TOL) & (astep <= STEP_RTOL * (jnp.abs(s) + 1.0))
+    eps = jnp.finfo(A0.dtype).eps
+    if n > 1:
+        floor = 10.0 * eps
+        tiny = rel_sv <= (1e2 * rel_sv[:, -1:] + floor)
+        mult = jnp.sum(tiny, axis=1)  # numerical geometric multiplicity
+        simple = mult == 1
+    else:
+        mult = jnp.ones(m, dtype=int)
+        simple = jnp.ones(m, dtype=bool)
+    # duplicates: two polished candidates on the same root; keep the one that moved least,
+    # allowing as many copies as the numerical geometric multiplicity.
+    moved = jnp.abs(s - start)
+    moved = jnp.where(jnp.isfinite(moved), moved, jnp.inf)
+    order = jnp.lexsort((jnp.arange(m), moved))
+    rank = jnp.empty(m, dtype=int).at[order].set(jnp.arange(m))
+    same = jnp.abs(s[:, None] - s[None, :]) <= 1e-6 * jnp.abs(s[:, None]) + 1e-10
+    earlier = same & ok[None, :] & (rank[None, :] < rank[:, None])
+    duplicate = jnp.sum(earlier, axis=1) >= jnp.maximum(mult, 1)
+    conv = ok & ~duplicate
+    # sort: converged first by real part desc, then the rest by real part desc
+    sortkey = jnp.where(conv, s.real, -jnp.inf)
+    rest = jnp.where(finite & ~duplicate, s.real, -jnp.inf)
+    order = jnp.lexsort((-rest, -sortkey))[:k]
+    abscissa = jnp.where(jnp.any(conv), jnp.max(sortkey), jnp.nan)
+    unconv_right = jnp.any(~ok & finite & (s.real > jnp.where(jnp.any(conv), abscissa, -jnp.inf)))
+    return dict(
+        roots=s[order],
+        converged=conv[order],
+        residuals=resid[order],
+        last_step=astep[order],
+        simple=simple[order],
+        abscissa=abscissa,
+        unconverged_right=unconv_right,
+        candidates=cands,
+        v=v[order],
+        w=w[order],
+        den=den[order],
+    )
+
+
+def _root_tangent(s, v, w, den, A1, tau, dA0, dA1, dtau):
+    e = jnp.exp(-s * tau)
+    num = jnp.vdot(w, dA0 @ v) + e * jnp.vdot(w, dA1 @ v) - s * e * dtau * jnp.vdot(w, A1 @ v)
+    return num / den
+
+
+@partial(jax.custom_jvp, nondiff_argnums=(3, 4, 5))
+def _roots_core(A0, A1, tau, k, N, iters):
+    out = _compute(A0, A1, tau, k, N, iters)
+    return out["roots"], _aux(out)
+
+
+def _aux(out):
+    return (
+        out["converged"],
+        out["residuals"],
+        out["last_step"],
+        out["simple"],
+        out["abscissa"],
+        out["unconverged_right"],
+        out["candidates"],
+    )
+
+
+@_roots_core.defjvp
+def _roots_core_jvp(k, N, iters, primals, tangents):
+    A0, A1, tau = primals
+    dA0, dA1, dtau = tangents
+    out = _compute(A0, A1, tau, k, N, iters)
+    ds = jax.vmap(lambda s, v, w, den: _root_tangent(s, v, w, den, A1, tau, dA0, dA1, dtau))(
+        out["roots"], out["v"], out["w"], out["den"]
+    )
+    ds = jnp.where(out["simple"] & out["converged"], ds, jnp.nan)
+    aux = _aux(out)
+    aux_t = jax.tree.map(_zero_tangent, aux)
+    return (out["roots"], aux), (ds, aux_t)
+
+
+_roots_jit = jax.jit(_roots_core, static_argnums=(3, 4, 5))
+
+
+def _zero_tangent(x):
+    if jnp.issubdtype(x.dtype, jnp.inexact):
+        return jnp.zeros_like(x)
+    return np.zeros(x.shape, dtype=jax.dtypes.float0)
+
+
+def rightmost_roots_info(
+    A0: Array,
+    A1: Array,
+    tau: float | Array,
+    k: int = 6,
+    *,
+    N: int = DEFAULT_N,
+    newton_iters: int = DEFAULT_NEWTON_ITERS,
+) -> RootsResult:
+    """The ``k`` rightmost characteristic roots of eq. (21) with residuals and flags.
+
+    Args:
+        A0, A1: ``(n, n)`` real matrices (1/s).
+        tau: delay (s), scalar >= 0.
+        k: number of roots (static), ``1 <= k <= n (N + 1)``.
+        N: Chebyshev degree of the generator discretisation (static).
+        newton_iters: Newton iterations per candidate (static).
+
+    Returns:
+        :class:`RootsResult`. ``roots`` are differentiable (implicit-function theorem).
+    """
+    A0, A1 = check_system(A0, A1)
+    tau = check_delay(tau)
+    n = A0.shape[0]
+    k = check_k(k, limit=n * (N + 1))
+    roots, aux = _roots_jit(A0, A1, tau, k, N, newton_iters)
+    conv, resid, step, simple, absc, unc, cands = aux
+    return RootsResult(
+        roots=roots,
+        converged=conv,
+        residuals=resid,
+        last_step=step,
+        simple=simple,
+        abscissa=absc,
+        unconverged_right=unc,
+        candidates=cands,
+        N=N,
+    )
+
+
+def rightmost_roots(
+    A0: Array, A1: Array, tau: float | Array, k: int = 6, *, N: int = DEFAULT_N
+) -> Array:
+    """The ``k`` rightmost characteristic roots of eq. (21), ``(k,)`` complex (1/s).
+
+    Sorted by real part, descending. Slots for which no converged root was found hold
+    ``nan + nan j``; use :func:`rightmost_roots_info` for residuals and convergence flags.
+    Differentiable with respect to ``A0``, ``A1`` and ``tau`` (simple roots).
+    """
+    info = rightmost_roots_info(A0, A1, tau, k, N=N)
+    return jnp.where(info.converged, info.roots, jnp.nan + 1j * jnp.nan)
+
+
+def spectral_abscissa(A0: Array, A1: Array, tau: float | Array, *, N: int = DEFAULT_N) -> Array:
+    """Spectral abscissa ``max Re s`` over the characteristic roots of eq. (21) (1/s).
+
+    Computed as the real part of the rightmost converged polished root; NaN if no candidate
+    converged. The system is exponentially stable iff the result is < 0. Differentiable with
+    respect to ``A0``, ``A1`` and ``tau`` through the implicit-function theorem wherever the
+    rightmost root is simple (a complex pair is fine: both members have the same real part and
+    the same real-part derivative); at a multiple rightmost root the derivative is NaN.
+    """
+    info = rightmost_roots_info(A0, A1, tau, 1, N=N)
+    return jnp.where(info.converged[0], info.roots[0].real, jnp.nan)
