@@ -52,3 +52,11 @@ def test_unknown_section_is_an_error(tmp_path, capsys):
     assert main(["reproduce", "--out", str(tmp_path), "--sections", "nope"]) == 2
     assert "unknown report section" in capsys.readouterr().err
     assert not list(tmp_path.iterdir())
+
+
+def test_printed_stability_verdicts(report_json):
+    rows, _ = _rows(report_json, "printed_stability")
+    lam = rows["lambda_max(Pi), Pi with A1^T A1 (theorem)"]
+    # Pi's top eigenvalue is dominated by (A_L1)_{10,10}^2 = (3.2e5)^2 as printed
+    assert lam["status"] == "differs" and abs(lam["computed"] / 3.2e5**2 - 1) < 1e-2
+    assert rows["T_est: horizon of condition (23) [s]"]["computed"] == 0.0

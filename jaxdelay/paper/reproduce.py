@@ -12,12 +12,14 @@ from jaxdelay.model.presets import PAPER_Q0, paper_plant
 from jaxdelay.paper.actuator_section import actuator_section
 from jaxdelay.paper.gains_section import gains_section
 from jaxdelay.paper.model_section import model_section
+from jaxdelay.paper.stability_section import printed_matrices_section
 from jaxdelay.report import Report
 
 SECTIONS = {
     "model": lambda plant: model_section(plant, PAPER_Q0),
     "actuators": lambda plant: actuator_section(plant.motors),
     "gains": lambda plant: gains_section(plant, PAPER_Q0),
+    "printed_stability": lambda plant: printed_matrices_section(),
 }
 
 PREAMBLE = (
