@@ -1,0 +1,72 @@
+"""ROS2: two-stage, second-order, L-stable Rosenbrock (W-)method for stiff DDEs."""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from typing import ClassVar
+
+import jax
+import jax.numpy as jnp
+import jax.scipy.linalg as jsl
+
+from .history import RingHistory
+from .stepper import AbstractStepper, stage_delayed
+
+__all__ = ["ROS2"]
+
+_GAMMA = 1.0 + 1.0 / math.sqrt(2.0)
+
+
+class ROS2(AbstractStepper):
+    """Linearly implicit ROS2 of Verwer, Spee, Blom & Hundsdorfer (SISC 20, 1999).
+
+    With ``W = I - gamma h J``, ``gamma = 1 + 1/sqrt(2)``::
+
+        W k1 = f(t_k,     x_k,          x(t_k - tau))
+        W k2 = f(t_k + h, x_k + h k1,   x(t_k + h - tau)) - 2 k1
+        x_{k+1} = x_k + (3/2) h k1 + (1/2) h k2
+
+    Order 2 for *any* matrix ``J`` (a W-method), so neglecting ``df/dt`` and the
+    delayed argument's Jacobian does not lower the order. ``J`` is the exact Jacobian
+    ``d f(t_k, z, x_d(z)) / dz`` at ``z = x_k`` by ``jax.jacfwd``, where ``x_d(z)``
+    depends on ``z`` only when ``tau == 0`` (then ``J`` is the full Jacobian of the ODE
+    ``f(t, x, x)``; for ``tau > 0`` the delayed argument is explicit). One LU
+    factorisation per step, no iterations: fixed cost, reverse-mode friendly. Stability function
+    ``R(z) = (1 + (1 - 2 gamma) z + (gamma^2 - 2 gamma + 1/2) z^2) / (1 - gamma z)^2``,
+    A-stable with ``R(-inf) = 0`` (L-stable). Stage times ``c = (0, 1)``.
+    """
+
+    order: ClassVar[int] = 2
+    name: ClassVar[str] = "ros2"
+
+    def step(
+        self,
+        vector_field: Callable,
+        args,
+        k: jax.Array,
+        t0: float,
+        h: float,
+        r: jax.Array,
+        x: jax.Array,
+        history: RingHistory,
+    ) -> tuple[jax.Array, jax.Array]:
+        kf = k.astype(x.dtype)
+        t = t0 + kf * h
+        xd1, w1 = stage_delayed(history, kf, 0.0, r, k - 1, x)
+        f1 = vector_field(t, x, xd1, args)
+        history = history.with_head_derivative(f1)
+
+        def f_of_state(z):
+            return vector_field(t, z, xd1 + w1 * (z - x), args)
+
+        jac = jax.jacfwd(f_of_state)(x)
+        n = x.shape[0]
+        lu_piv = jsl.lu_factor(jnp.eye(n, dtype=x.dtype) - (_GAMMA * h) * jac)
+        k1 = jsl.lu_solve(lu_piv, f1)
+        x2 = x + h * k1
+        xd2, _ = stage_delayed(history, kf, 1.0, r, k, x2)
+        f2 = vector_field(t + h, x2, xd2, args)
+        k2 = jsl.lu_solve(lu_piv, f2 - 2.0 * k1)
+        x_new = x + (1.5 * h) * k1 + (0.5 * h) * k2
+        return x_new, f1

@@ -1,0 +1,194 @@
+"""Fixed-step solver for ``x'(t) = f(t, x(t), x(t - tau), args)`` as one compiled scan."""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from typing import Any
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from .history import ConstantHistory, RingHistory
+from .rk4 import RK4
+from .ros2 import ROS2
+from .solution import RESULTS, Solution
+from .stepper import AbstractStepper
+from .validate import check_inputs
+
+__all__ = ["solve_dde", "METHODS"]
+
+METHODS: dict[str, type[AbstractStepper]] = {"rk4": RK4, "ros2": ROS2}
+
+
+def _floats_to_arrays(tree):
+    """Python floats in ``args`` become arrays, so new values do not recompile."""
+    return jax.tree_util.tree_map(
+        lambda leaf: jnp.asarray(leaf) if isinstance(leaf, float) else leaf, tree
+    )
+
+
+@eqx.filter_jit
+def _solve(
+    stepper: AbstractStepper,
+    vector_field: Callable,
+    past,
+    tau,
+    args,
+    *,
+    t0: float,
+    dtype,
+    h: float,
+    n_steps: int,
+    buffer_size: int,
+    segment: int,
+    max_delay: float,
+):
+    x0 = jnp.asarray(past(jnp.asarray(t0, dtype)), dtype)
+    n = x0.shape[0]
+    tau_ok = (tau >= 0.0) & (tau <= max_delay)
+    tau_c = jnp.clip(tau, 0.0, max_delay)
+    r = tau_c / h
+    # grid point -1 (the past at t0 - h, with its derivative) is pushed by step 0; it is
+    # read only when extrapolating over the first step (tau < h)
+    t_m1 = jnp.asarray(t0 - h, dtype)
+    x_m1, f_m1 = jax.jvp(past, (t_m1,), (jnp.ones_like(t_m1),))
+    x_m1, f_m1 = jnp.asarray(x_m1, dtype), jnp.asarray(f_m1, dtype)
+    xb0 = jnp.zeros((buffer_size, n), dtype)
+    n_seg = -(-n_steps // segment)
+
+    # History buffer design: a ring buffer of M = ceil(max_delay/h) + 3 grid points in the
+    # scan carry, written ONCE per step, first (grid point k-1), and read afterwards.
+    # Measured (2 CPU cores, RK4, vmap batch 256, n = 4, max_delay = 1000 steps): writing
+    # after the first-stage reads (the natural order) made XLA copy both buffers twice per
+    # step, 3340 us/step growing linearly with max_delay; write-first plus an
+    # optimization_barrier gives 75 us/step independent of max_delay (0.1 s .. 1 s), vs
+    # 13.5 us/step for the same RK4 scan with no delay (x_delayed = x): ratio 5.6, the
+    # cost of the 4 batched gathers and Hermite evaluations per stage, no buffer copy.
+    def step(carry, k):
+        x, (xb, fb), (x_prev, f_prev), t_div = carry
+        xb, fb = RingHistory.push(xb, fb, k - 1, x_prev, f_prev)
+        hist = RingHistory(
+            xb=xb, fb=fb, head=k, x_head=x, f_head=jnp.zeros_like(x), past=past, t0=t0, h=h
+        )
+        x_new, f_k = stepper.step(vector_field, args, k, t0, h, r, x, hist)
+        active = k < n_steps
+        # padded steps past t1 (k >= n_steps) keep the state: no spurious divergence
+        x_new = jnp.where(active, x_new, x)
+        finite = jnp.all(jnp.isfinite(x_new))
+        t_new = t0 + (k + 1).astype(dtype) * h
+        t_div = jnp.where(jnp.isinf(t_div) & ~finite & active, t_new, t_div)
+        return (x_new, (xb, fb), (x, f_k), t_div), x_new
+
+    # Outer scan over segments of `segment` steps, its body checkpointed: reverse mode
+    # stores one carry (state + ring buffer) per segment and recomputes one segment at a
+    # time, so memory is O(N/segment * M n + segment * per-step residuals).
+    @jax.checkpoint
+    def run_segment(carry, seg):
+        ks = seg * segment + jnp.arange(segment, dtype=jnp.int32)
+        return jax.lax.scan(step, carry, ks)
+
+    t_div0 = jnp.where(jnp.all(jnp.isfinite(x0)), jnp.inf, t0).astype(dtype)
+    (_, _, _, t_div), xs = jax.lax.scan(
+        run_segment, (x0, (xb0, xb0), (x_m1, f_m1), t_div0), jnp.arange(n_seg, dtype=jnp.int32)
+    )
+    xs = jnp.concatenate([x0[None], xs.reshape(n_seg * segment, n)[:n_steps]], axis=0)
+    ts = t0 + h * jnp.arange(n_steps + 1, dtype=dtype)
+    result = jnp.where(jnp.isinf(t_div), RESULTS.SUCCESSFUL, RESULTS.DIVERGED)
+    result = result | jnp.where(tau_ok, 0, RESULTS.DELAY_OUT_OF_RANGE)
+    return Solution(
+        ts=ts,
+        xs=xs,
+        result=result.astype(jnp.int32),
+        divergence_time=t_div,
+        tau=tau_c,
+        dt=h,
+    )
+
+
+def solve_dde(
+    vector_field: Callable[[Any, jax.Array, jax.Array, Any], jax.Array],
+    history: jax.Array | Callable[[Any], jax.Array],
+    tau: float | jax.Array,
+    t1: float,
+    dt: float,
+    *,
+    args: Any = None,
+    method: str = "rk4",
+    t0: float = 0.0,
+    max_delay: float | None = None,
+    checkpoint_every: int | None = None,
+) -> Solution:
+    """Solve ``x'(t) = f(t, x(t), x(t - tau), args)`` on ``[t0, t1]`` with a fixed step.
+
+    Args:
+        vector_field: ``f(t, x, x_delayed, args) -> dx/dt``; ``t`` scalar, ``x`` and
+            ``x_delayed`` shape ``(n,)``, returns shape ``(n,)``.
+        history: the past ``x(t)`` for ``t <= t0``: an array of shape ``(n,)`` (constant
+            past) or a callable ``t -> (n,)``. The initial state is ``history(t0)``.
+        tau: delay ``>= 0`` (same time unit as ``t``), scalar; may be traced (jit, vmap,
+            grad). Need not be a multiple of ``dt``; delayed states come from a cubic
+            Hermite interpolant, so the solution is differentiable in ``tau``.
+        t1: final time (static Python float, ``> t0``).
+        dt: requested step (static, ``> 0``). The step used is ``h = (t1 - t0) / N`` with
+            ``N = ceil((t1 - t0) / dt)``, so that ``t1`` is on the grid.
+        args: pytree passed to ``vector_field`` (may be traced / vmapped / differentiated).
+        method: ``"rk4"`` (explicit, order 4) or ``"ros2"`` (Rosenbrock, L-stable, order
+            2, for stiff problems). See :class:`RK4`, :class:`ROS2`.
+        t0: initial time (static Python float).
+        max_delay: static Python float ``>= tau``; fixes the history buffer size
+            ``ceil(max_delay / h) + 3``. Defaults to ``tau`` when ``tau`` is concrete; it
+            is required when ``tau`` is traced. A traced ``tau`` outside
+            ``[0, max_delay]`` is clipped and flagged in ``Solution.result``.
+        checkpoint_every: steps per checkpointed segment (static int); default
+            ``ceil(sqrt(N))``. Reverse-mode memory is about
+            ``N / checkpoint_every`` ring buffers plus ``checkpoint_every`` steps of
+            residuals.
+
+    Returns:
+        :class:`Solution` with ``ts`` ``(N+1,)``, ``xs`` ``(N+1, n)``, ``result`` and
+        ``divergence_time``. Failures inside ``jit`` are never raised: inspect
+        ``sol.result`` or call ``sol.raise_if_failed()`` on the host.
+
+    Delays shorter than the step: the delayed point then lies in the current step, and
+    is taken from the extrapolated Hermite interpolant of the last stored step, blended
+    continuously onto the current stage value (see :mod:`jaxdelay.solver.history`); the
+    method's order is kept for smooth solutions, and ``tau = 0`` reproduces the ODE
+    ``x' = f(t, x, x)`` exactly (same stages as the underlying ODE method).
+
+    Raises:
+        ValueError: before compiling, naming the argument, for ``tau < 0``, ``dt <= 0``,
+            ``t1 <= t0``, non-finite or wrongly shaped history, a vector field whose output
+            shape differs from the state's, an unknown ``method``, ``tau > max_delay``, or
+            a traced ``tau`` without ``max_delay``. Values are checked only when concrete.
+    """
+    t0, t1, dt, max_delay, n, dtype = check_inputs(
+        vector_field, history, tau, t1, dt, args, method, t0, max_delay, METHODS
+    )
+    if checkpoint_every is not None and (
+        not isinstance(checkpoint_every, int | np.integer) or checkpoint_every < 1
+    ):
+        raise ValueError(f"checkpoint_every must be a positive int, got {checkpoint_every!r}.")
+    n_steps = max(1, math.ceil((t1 - t0) / dt - 1e-9))
+    h = (t1 - t0) / n_steps
+    buffer_size = math.ceil(max_delay / h - 1e-9) + 3
+    segment = checkpoint_every or max(1, math.ceil(math.sqrt(n_steps)))
+    segment = min(segment, n_steps)
+
+    past = history if callable(history) else ConstantHistory(jnp.asarray(history, dtype))
+    return _solve(
+        METHODS[method](),
+        vector_field,
+        past,
+        jnp.asarray(tau, dtype),
+        _floats_to_arrays(args),
+        t0=t0,
+        dtype=dtype,
+        h=h,
+        n_steps=n_steps,
+        buffer_size=buffer_size,
+        segment=segment,
+        max_delay=max_delay,
+    )
