@@ -92,7 +92,10 @@ def test_paper_matrices():
     r = st.critical_delay_info(A_L0, A_L1)
     assert r.structural_zeros == 3
     assert r.status == "unstable_at_zero" and r.tau == 0.0
-    assert 1.7e-6 < r.abscissa_at_zero < 1.8e-6
+    # at tau = 0 the system is x' = (A0 + A1) x: its rightmost eigenvalue by numpy's eig
+    # (unpolished, so agreement to the conditioning of this near-zero root)
+    truth = np.max(np.linalg.eigvals(A_L0 + A_L1).real)
+    np.testing.assert_allclose(r.abscissa_at_zero, truth, rtol=1e-4)
 
 
 def test_bad_input():

@@ -11,6 +11,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from scipy.optimize import brentq
 from scipy.special import lambertw
 
 import jaxdelay.stability as st
@@ -140,8 +141,9 @@ def test_paper_matrices_rightmost_roots():
         return np.linalg.det(s * np.eye(7) - B0 - B1 * np.exp(-0.2 * s))
 
     s0 = r[0].real
-    assert 1.7e-6 < s0 < 1.8e-6 and abs(r[0].imag) == 0.0
+    assert s0 > 0 and abs(r[0].imag) == 0.0
     assert det(0.99 * s0) * det(1.01 * s0) < 0
+    np.testing.assert_allclose(s0, brentq(det, 0.99 * s0, 1.01 * s0, xtol=1e-20), rtol=1e-8)
     # three structural zeros, then a real root near -4e-6 and the near-neutral chain
     assert np.all(np.abs(r[1:4]) < 1e-12)
     assert -4.1e-6 < r[4].real < -3.9e-6
