@@ -34,27 +34,25 @@ def gains_section(plant: Plant, q_design) -> Section:
     kv_crit = kv_critical(Kp, H_diag, motors)
     n = plant.n
 
-    rows = []
-    for i in range(n):
-        rows.append(
-            Row(
-                f"joint {i + 1} Kv, eq. (19) as printed",
-                TABLE4["Kv"][i],
-                kv_as_printed[i],
-                _kv_unit(plant, i),
-                note="negative: sqrt(...)/(N_m C_M) is ~1e-4, so -N_v C_E dominates",
-            )
+    variants = (
+        (
+            "eq. (19) as printed",
+            kv_as_printed,
+            "sqrt(...)/(N_m C_M) is ~1e-4, so -N_v C_E dominates",
+        ),
+        ("critical damping", kv_crit, "the motor's back-EMF N_v C_E already over-damps the joint"),
+    )
+    rows = [
+        Row(
+            f"joint {i + 1} Kv, {label}",
+            TABLE4["Kv"][i],
+            kv[i],
+            _kv_unit(plant, i),
+            note=f"negative: {why}" if float(kv[i]) < 0 else "",
         )
-    for i in range(n):
-        rows.append(
-            Row(
-                f"joint {i + 1} Kv, critical damping",
-                TABLE4["Kv"][i],
-                kv_crit[i],
-                _kv_unit(plant, i),
-                note="negative: the motor's back-EMF N_v C_E already over-damps the joint",
-            )
-        )
+        for label, kv, why in variants
+        for i in range(n)
+    ]
 
     poles = np.asarray(decoupled_joint_poles(Kp, Kv_printed, H_diag, motors))
     poles0 = np.asarray(decoupled_joint_poles(Kp, jnp.zeros(n), H_diag, motors))
