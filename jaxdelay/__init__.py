@@ -1,10 +1,16 @@
 """jaxdelay: differentiable models, delayed closed loops and stability for robot manipulators."""
 
-from jaxdelay import model, solver, stability
+from jaxdelay import control, model, reference, solver, stability
+from jaxdelay.closed_loop import ClosedLoop, Simulation, simulate
 from jaxdelay.model import DCMotors, OpenChain, Plant, paper_plant
 from jaxdelay.solver import RESULTS, Solution, SolverFailedError, solve_dde
 
 __all__ = [
+    "ClosedLoop",
+    "Simulation",
+    "control",
+    "reference",
+    "simulate",
     "DCMotors",
     "OpenChain",
     "Plant",

@@ -1,5 +1,7 @@
 """Controllers and gain design (eq. 19)."""
 
+from jaxdelay.control.base import AbstractController, ReferenceSample
+from jaxdelay.control.computed_torque import DelayedComputedTorque
 from jaxdelay.control.gains import (
     decoupled_joint_poles,
     effective_inertia,
@@ -9,8 +11,15 @@ from jaxdelay.control.gains import (
     kv_critical,
     omega0_from_kp,
 )
+from jaxdelay.control.pd import DelayedPD
+from jaxdelay.control.pid import DelayedPID
 
 __all__ = [
+    "AbstractController",
+    "DelayedComputedTorque",
+    "DelayedPD",
+    "DelayedPID",
+    "ReferenceSample",
     "decoupled_joint_poles",
     "effective_inertia",
     "eq19_gains",

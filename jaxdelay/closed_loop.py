@@ -1,0 +1,152 @@
+"""The delayed closed loop: plant + controller + reference -> a DDE, and :func:`simulate`.
+
+The loop state is ``y = (x, z)``: the plant state x = (q_1, q_1', ..., q_n, q_n') of eq. (10)
+and the controller's internal state z. The controller sees ``x(t - tau)`` (eq. 9), so
+
+    y'(t) = F(t, y(t), y(t - tau)) = (f(x(t), u), z'),
+    (u, z') = controller(q(t - tau), q'(t - tau), r(t), z(t)),
+
+a delay differential equation solved by :func:`jaxdelay.solve_dde`.
+"""
+
+from __future__ import annotations
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+from jax import Array
+
+from jaxdelay.control.base import AbstractController
+from jaxdelay.model.plant import Plant, join_state, split_state
+from jaxdelay.reference.base import AbstractReference
+from jaxdelay.solver import RESULTS, SolverFailedError, solve_dde
+
+
+class ClosedLoop(eqx.Module):
+    """The vector field F(t, y, y_delayed, args) of the delayed loop (``args`` is unused)."""
+
+    plant: Plant
+    controller: AbstractController
+    reference: AbstractReference
+
+    def __init__(self, plant: Plant, controller: AbstractController, reference: AbstractReference):
+        if not isinstance(plant, Plant):
+            raise ValueError(f"plant must be a Plant; got {type(plant).__name__}")
+        if not isinstance(controller, AbstractController):
+            raise ValueError(f"controller must be a controller; got {type(controller).__name__}")
+        if not isinstance(reference, AbstractReference):
+            raise ValueError(f"reference must be a reference; got {type(reference).__name__}")
+        if controller.n != plant.n:
+            raise ValueError(f"controller is for {controller.n} joints but plant has {plant.n}")
+        shape = jax.eval_shape(lambda: reference(0.0).q).shape
+        if shape != (plant.n,):
+            raise ValueError(f"reference gives q of shape {shape}; the plant needs ({plant.n},)")
+        self.plant, self.controller, self.reference = plant, controller, reference
+
+    @property
+    def size(self) -> int:
+        """Length of the loop state y = (x, z)."""
+        return 2 * self.plant.n + self.controller.state_size
+
+    def inputs(self, t, y, y_delayed):
+        """Voltages ``u`` ``(n,)`` and ``z'`` at time t."""
+        n2 = 2 * self.plant.n
+        q_d, qd_d = split_state(y_delayed[:n2])
+        return self.controller(t, q_d, qd_d, self.reference(t), y[n2:])
+
+    def __call__(self, t, y, y_delayed, args=None):
+        u, zdot = self.inputs(t, y, y_delayed)
+        return jnp.concatenate([self.plant(y[: 2 * self.plant.n], u), zdot])
+
+
+class Simulation(eqx.Module):
+    """A simulated delayed closed loop on the grid ``ts`` ``(N+1,)`` [s].
+
+    Attributes:
+        q, qd: ``(N+1, n)`` joint positions and velocities.  q_ref, qd_ref: the reference.
+        error: ``q_ref - q`` ``(N+1, n)``.  u: ``(N+1, n)`` motor voltages [V].
+        z: ``(N+1, m)`` controller states.  result, divergence_time: the solver's status.
+    """
+
+    ts: Array
+    q: Array
+    qd: Array
+    q_ref: Array
+    qd_ref: Array
+    u: Array
+    z: Array
+    result: Array
+    divergence_time: Array
+    tau: Array
+
+    @property
+    def error(self) -> Array:
+        return self.q_ref - self.q
+
+    @property
+    def x(self) -> Array:
+        """Plant states ``(N+1, 2n)`` in the paper's layout."""
+        return join_state(self.q, self.qd)
+
+    def raise_if_failed(self) -> Simulation:
+        """On the host: raise :class:`jaxdelay.SolverFailedError` if the solve failed."""
+        code = int(jnp.max(self.result))
+        if code != RESULTS.SUCCESSFUL:
+            raise SolverFailedError(
+                f"simulation failed: {RESULTS.describe(code)} (first non-finite state at "
+                f"t = {float(jnp.min(self.divergence_time))} s)"
+            )
+        return self
+
+
+def simulate(
+    plant: Plant,
+    controller: AbstractController,
+    reference: AbstractReference,
+    tau,
+    t1: float,
+    dt: float,
+    *,
+    x0=None,
+    method: str = "ros2",
+    max_delay: float | None = None,
+) -> Simulation:
+    """Simulate the delayed closed loop from t = 0 to ``t1`` with a constant history.
+
+    Args:
+        plant, controller, reference: the loop's parts.
+        tau: latency of the measured state [s], >= 0 (may be traced; then give ``max_delay``).
+        t1: final time [s].  dt: step [s].
+        x0: ``(2n,)`` plant state held for t <= 0; default: at rest on the reference at t = 0.
+        method: ``"ros2"`` (L-stable, for the paper's stiff actuators) or ``"rk4"``.
+        max_delay: static bound on tau (see :func:`jaxdelay.solve_dde`).
+
+    Returns:
+        A :class:`Simulation`. Voltages are recomputed on the grid from the stored states, the
+        delayed state taken by linear interpolation of the grid (exact when tau/dt is an integer).
+    """
+    loop = ClosedLoop(plant, controller, reference)
+    n = plant.n
+    if x0 is None:
+        x0 = join_state(reference(0.0).q, jnp.zeros(n))
+    x0 = jnp.asarray(x0, dtype=jnp.result_type(float))
+    if x0.shape != (2 * n,):
+        raise ValueError(f"x0 must have shape ({2 * n},); got {x0.shape}")
+    y0 = jnp.concatenate([x0, jnp.zeros(controller.state_size)])
+    sol = solve_dde(loop, y0, tau, t1, dt, method=method, max_delay=max_delay)
+    return _post_process(loop, sol.ts, sol.xs, y0, sol.tau, sol.result, sol.divergence_time)
+
+
+@eqx.filter_jit
+def _post_process(loop, ts, ys, y0, tau, result, divergence_time):
+    n = loop.plant.n
+    td = ts - tau
+    delayed = jax.vmap(
+        lambda col, past: jnp.where(td <= ts[0], past, jnp.interp(td, ts, col)),
+        in_axes=(1, 0),
+        out_axes=1,
+    )(ys, y0)
+    u, _ = jax.vmap(loop.inputs)(ts, ys, delayed)
+    refs = jax.vmap(loop.reference)(ts)
+    q, qd = split_state(ys[:, : 2 * n])
+    return Simulation(ts, q, qd, refs.q, refs.qd, u, ys[:, 2 * n :], result, divergence_time, tau)

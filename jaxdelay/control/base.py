@@ -1,0 +1,74 @@
+"""The controller interface: delayed measurements and a reference sample in, voltages out.
+
+A controller sees the measured state delayed by the latency tau, ``q(t - tau)`` and
+``q'(t - tau)`` (eq. 9), the reference ``(q_r, q_r', q_r'')`` at the current time and, if it has
+one, its own internal state ``z`` (e.g. a PID integrator), which is not delayed. It returns the
+motor voltages ``u`` and ``z'``. Gains are pytree leaves, so ``jax.grad`` and ``jax.vmap`` reach
+them.
+"""
+
+from __future__ import annotations
+
+import abc
+from typing import NamedTuple
+
+import equinox as eqx
+import jax.numpy as jnp
+import numpy as np
+from jax import Array
+
+from jaxdelay.model._checks import check_finite, check_positive, check_vector
+
+
+class ReferenceSample(NamedTuple):
+    """Desired joint positions, velocities and accelerations at one time, each ``(n,)``."""
+
+    q: Array
+    qd: Array
+    qdd: Array
+
+
+class AbstractController(eqx.Module):
+    """Base class of the delayed feedback laws."""
+
+    @property
+    @abc.abstractmethod
+    def n(self) -> int:
+        """Number of joints."""
+
+    @property
+    def state_size(self) -> int:
+        """Length of the controller's internal state z (0 when it has none)."""
+        return 0
+
+    @abc.abstractmethod
+    def __call__(
+        self, t: Array, q_meas: Array, qd_meas: Array, ref: ReferenceSample, z: Array
+    ) -> tuple[Array, Array]:
+        """Voltages ``u`` ``(n,)`` [V] and ``z'`` ``(state_size,)`` from delayed measurements."""
+
+
+def check_gain(name: str, value, n: int, strict: bool = False) -> Array:
+    """A per-joint gain: a scalar (broadcast) or ``(n,)``, finite and >= 0 (> 0 if strict)."""
+    arr = jnp.asarray(value, dtype=jnp.result_type(float))
+    if arr.ndim == 0:
+        arr = jnp.full((n,), arr)
+    arr = check_vector(name, arr, n)
+    check_finite(name, arr)
+    check_positive(name, arr, strict=strict)
+    return arr
+
+
+def check_limit(name: str, value, n: int) -> Array | None:
+    """An optional per-joint voltage limit [V] (> 0), or None for no saturation."""
+    return None if value is None else check_gain(name, value, n, strict=True)
+
+
+def saturate(u: Array, u_max: Array | None) -> Array:
+    """Clip each voltage to [-u_max, u_max]; identity when ``u_max`` is None."""
+    return u if u_max is None else jnp.clip(u, -u_max, u_max)
+
+
+def gain_count(*gains) -> int:
+    """Number of joints implied by per-joint gains (scalars broadcast; 1 if all are scalars)."""
+    return max(int(np.size(g)) for g in gains)
