@@ -24,6 +24,24 @@ def write_text_atomic(path: str | os.PathLike, text: str) -> Path:
     return path
 
 
+def write_npz_atomic(path: str | os.PathLike, arrays: dict) -> Path:
+    """Write a dict of arrays as a compressed ``.npz`` atomically."""
+    import numpy as np
+
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "wb") as f:
+            np.savez_compressed(f, **arrays)
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+    return path
+
+
 def write_json_atomic(path: str | os.PathLike, data) -> Path:
     """Write ``data`` as indented JSON (non-finite floats as strings) atomically."""
     return write_text_atomic(path, json.dumps(_jsonable(data), indent=2) + "\n")

@@ -11,7 +11,8 @@ from jaxdelay.report import Report, Row, Section
 @pytest.fixture(scope="module")
 def report_json(tmp_path_factory):
     out = tmp_path_factory.mktemp("reproduce")
-    assert main(["reproduce", "--out", str(out)]) == 0
+    sections = ["model", "actuators", "gains", "printed_stability"]  # simulation: own test
+    assert main(["reproduce", "--out", str(out), "--sections", *sections]) == 0
     assert (out / "report.md").read_text().startswith("# jaxdelay reproduction report")
     assert not [p for p in out.iterdir() if p.name.endswith(".tmp")]
     return json.loads((out / "report.json").read_text())
@@ -60,3 +61,26 @@ def test_printed_stability_verdicts(report_json):
     # Pi's top eigenvalue is dominated by (A_L1)_{10,10}^2 = (3.2e5)^2 as printed
     assert lam["status"] == "differs" and abs(lam["computed"] / 3.2e5**2 - 1) < 1e-2
     assert rows["T_est: horizon of condition (23) [s]"]["computed"] == 0.0
+
+
+def test_simulation_section_short(tmp_path):
+    """Short runs of every simulation: figures and arrays written, claims stated with numbers."""
+    import jaxdelay as jd
+    from jaxdelay.paper.simulation_section import simulation_section
+
+    sec = simulation_section(
+        jd.paper_plant(),
+        jd.model.PAPER_Q0,
+        tmp_path,
+        t_joint=1.5,
+        t_path=1.0,
+        dt=5e-3,
+        check_dt=False,
+    )
+    for fig in sec.figures:
+        assert (tmp_path / fig).stat().st_size > 10_000
+    assert (tmp_path / "simulation.npz").exists()
+    rms = {(r[0], r[1], r[2]): r[3:] for r in sec.tables[0].rows}
+    # PID loses accuracy to the delay (its error grows), never diverges
+    assert min(rms["step", "PID", 0.2]) > max(rms["step", "PID", 0.0])
+    assert any("claim" in f for f in sec.findings)

@@ -12,14 +12,17 @@ from jaxdelay.model.presets import PAPER_Q0, paper_plant
 from jaxdelay.paper.actuator_section import actuator_section
 from jaxdelay.paper.gains_section import gains_section
 from jaxdelay.paper.model_section import model_section
+from jaxdelay.paper.simulation_section import simulation_section
 from jaxdelay.paper.stability_section import printed_matrices_section
 from jaxdelay.report import Report
 
+#: name -> builder(plant, out_dir) of one report section, in report order.
 SECTIONS = {
-    "model": lambda plant: model_section(plant, PAPER_Q0),
-    "actuators": lambda plant: actuator_section(plant.motors),
-    "gains": lambda plant: gains_section(plant, PAPER_Q0),
-    "printed_stability": lambda plant: printed_matrices_section(),
+    "model": lambda plant, out: model_section(plant, PAPER_Q0),
+    "actuators": lambda plant, out: actuator_section(plant.motors),
+    "gains": lambda plant, out: gains_section(plant, PAPER_Q0),
+    "printed_stability": lambda plant, out: printed_matrices_section(),
+    "simulation": lambda plant, out: simulation_section(plant, PAPER_Q0, out),
 }
 
 PREAMBLE = (
@@ -32,8 +35,11 @@ PREAMBLE = (
 )
 
 
-def build_report(sections=None, plant=None) -> Report:
-    """The reproduction report with the named ``sections`` (default: all, in order)."""
+def build_report(sections=None, plant=None, out_dir="results") -> Report:
+    """The reproduction report with the named ``sections`` (default: all, in order).
+
+    Sections that write figures or arrays put them under ``out_dir``.
+    """
     plant = paper_plant() if plant is None else plant
     names = list(SECTIONS) if sections is None else list(sections)
     unknown = [s for s in names if s not in SECTIONS]
@@ -41,10 +47,10 @@ def build_report(sections=None, plant=None) -> Report:
         raise ValueError(f"unknown report section(s) {unknown}; allowed: {list(SECTIONS)}")
     report = Report("jaxdelay reproduction report", preamble=PREAMBLE)
     for name in names:
-        report.add(SECTIONS[name](plant))
+        report.add(SECTIONS[name](plant, out_dir))
     return report
 
 
 def reproduce(out_dir="results", sections=None) -> tuple[Path, Path]:
     """Build the report and write ``out_dir/report.md`` and ``out_dir/report.json``."""
-    return build_report(sections).write(out_dir)
+    return build_report(sections, out_dir=out_dir).write(out_dir)

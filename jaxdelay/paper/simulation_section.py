@@ -1,0 +1,217 @@
+"""Report section: the delayed closed loop of Section 5 simulated (analogues of Figs. 5-8).
+
+The paper prints no numbers for its simulations, only figures, and states neither the gains of
+its PID baseline nor the reference signals' amplitudes; the choices below are the library's and
+are stated in the section text. The claim checked is the paper's: "the proposed controller
+solved the latency problem" where PID did not (Figs. 6-7).
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+from pathlib import Path
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from jaxdelay.closed_loop import simulate
+from jaxdelay.control import DelayedComputedTorque, DelayedPD, DelayedPID
+from jaxdelay.io import write_npz_atomic
+from jaxdelay.model.plant import Plant, join_state
+from jaxdelay.plotting import joint_panels, norm_plot
+from jaxdelay.reference import JointSinusoid, JointStep, LoopPath, TabulatedReference
+from jaxdelay.report import Row, Section, Table
+
+#: joint amplitudes of the step and sinusoid references: 10 mm (P) and 0.1 rad (R)
+AMPLITUDE = (0.01, 0.01, 0.1, 0.01, 0.1)
+
+
+def controllers(plant: Plant, bandwidth: float = 5.0):
+    """The two controllers compared: PID on voltages and the delayed computed torque.
+
+    PID: Kp = lambda N_v C_E (the decoupled joint's slow pole -Kp/(N_v C_E) at -lambda), Ki =
+    lambda Kp / 4, Kv = 0. Computed torque (eqs. 17 + 20, exact model): Kp = w^2, Kv = 2 w, w =
+    lambda. Both have the bandwidth ``lambda`` [rad/s] without delay.
+    """
+    kp = bandwidth * plant.motors.back_emf_gain()
+    return {
+        "PID": DelayedPID(kp, bandwidth * kp / 4.0, jnp.zeros_like(kp)),
+        "proposed (eqs. 17+20)": DelayedComputedTorque.critically_damped(plant, bandwidth),
+    }
+
+
+def _rms(error, scale):
+    return np.sqrt(np.mean((np.asarray(error) / np.asarray(scale)) ** 2, axis=0))
+
+
+def simulation_section(
+    plant: Plant,
+    q0,
+    out_dir,
+    tau: float = 0.2,
+    t_joint: float = 10.0,
+    t_path: float = 20.0,
+    dt: float = 1e-3,
+    check_dt: bool = True,
+) -> Section:
+    """Simulate the loop for the step, sinusoid and Cartesian references at tau = 0 and ``tau``.
+
+    Writes ``figures/fig5..fig8*.png`` and ``simulation.npz`` into ``out_dir``.
+    """
+    out_dir = Path(out_dir)
+    q0 = jnp.asarray(q0, dtype=float)
+    x0 = join_state(q0, jnp.zeros_like(q0))
+    amp = jnp.asarray(AMPLITUDE)
+    ctrls = controllers(plant)
+    taus = (0.0, tau)
+    arrays, rms_rows, figures, rows = {}, [], [], []
+
+    counter = iter(range(1, 100))
+
+    def run(ctrl, ref, t1, delay, step=dt, start=x0):
+        t = time.perf_counter()
+        sim = simulate(plant, ctrl, ref, delay, t1, step, x0=start, max_delay=tau)
+        sim = sim.raise_if_failed()
+        print(
+            f"  simulation {next(counter)}: {type(ctrl).__name__}, {type(ref).__name__}, "
+            f"tau = {delay} s, {t1} s at dt = {step} s ({time.perf_counter() - t:.1f} s)",
+            file=sys.stderr,
+            flush=True,
+        )
+        return sim
+
+    refs = {
+        "step": JointStep(q0, q0 + amp, 1.0),
+        "sinusoid": JointSinusoid(q0, amp, 0.1),
+    }
+    results = {}
+    for rname, ref in refs.items():
+        for cname, ctrl in ctrls.items():
+            for delay in taus:
+                sim = run(ctrl, ref, t_joint, delay)
+                results[rname, cname, delay] = sim
+                key = f"{rname}/{cname}/tau={delay}"
+                arrays[key + "/q"] = sim.q
+                rms_rows.append([rname, cname, delay, *(float(v) for v in _rms(sim.error, amp))])
+        ts = np.asarray(results[rname, cname, 0.0].ts)
+        series = {f"{c}, tau = {d} s": results[rname, c, d].q for c in ctrls for d in taus}
+        fig = "fig6_step.png" if rname == "step" else "fig7_sinusoid.png"
+        figures.append(
+            joint_panels(
+                ts,
+                series,
+                plant.chain.joint_types,
+                f"{rname} responses, PID vs proposed, tau = 0 and {tau} s",
+                out_dir / "figures" / fig,
+                reference=results[rname, cname, 0.0].q_ref,
+            )
+        )
+        arrays[f"{rname}/ts"] = ts
+
+    # Fig. 5: joint trajectories along the Cartesian loop (stand-in for Fig. 4's path)
+    path = LoopPath(plant.chain.end_effector(q0), period=t_path)
+    cart = TabulatedReference.from_path(plant.chain, path, t_path, q0, knots=int(t_path * 10) + 1)
+    path_runs = {f"{c}, tau = {tau} s": run(ctrls[c], cart, t_path, tau) for c in ctrls}
+    path_runs["PID, tau = 0.0 s"] = run(ctrls["PID"], cart, t_path, 0.0)
+    any_run = next(iter(path_runs.values()))
+    figures.append(
+        joint_panels(
+            np.asarray(any_run.ts),
+            {k: s.q for k, s in path_runs.items()},
+            plant.chain.joint_types,
+            "Joint trajectories along the Cartesian loop",
+            out_dir / "figures" / "fig5_joint_trajectories.png",
+            reference=any_run.q_ref,
+        )
+    )
+    ee_error = eqx.filter_jit(
+        jax.vmap(lambda q, t: jnp.linalg.norm(plant.chain.end_effector(q) - path(t)))
+    )
+    for label, sim in path_runs.items():
+        arrays[f"cartesian/{label}/q"] = sim.q
+        err = float(jnp.max(ee_error(sim.q, sim.ts)))
+        rows.append(Row(f"Cartesian loop, {label}: max end-effector error", None, err, "m"))
+
+    # Fig. 8: regulation from an offset, controlled (PID) vs uncontrolled (u = 0)
+    hold = JointStep(q0, q0, 0.0)
+    x_start = join_state(q0 + amp, jnp.zeros_like(q0))
+    off = DelayedPD(jnp.zeros(plant.n), jnp.zeros(plant.n))
+    reg = {
+        f"PID, tau = {tau} s": run(ctrls["PID"], hold, t_joint, tau, start=x_start),
+        "uncontrolled (u = 0)": run(off, hold, t_joint, tau, start=x_start),
+    }
+    norms = {k: jnp.sum((s.x - x0) ** 2, axis=1) for k, s in reg.items()}
+    figures.append(
+        norm_plot(
+            np.asarray(reg[f"PID, tau = {tau} s"].ts),
+            norms,
+            "Squared norm of the state deviation, controlled vs uncontrolled",
+            out_dir / "figures" / "fig8_state_norm.png",
+        )
+    )
+    for k, v in norms.items():
+        rows.append(Row(f"||x - x0||^2 at t = {t_joint} s, {k}", None, float(v[-1]), "m^2, rad^2"))
+    write_npz_atomic(out_dir / "simulation.npz", {k: np.asarray(v) for k, v in arrays.items()})
+
+    if check_dt:
+        coarse = results["step", "PID", tau]
+        fine = run(ctrls["PID"], refs["step"], t_joint, tau, step=dt / 4)
+        diff = float(jnp.max(jnp.abs(fine.q[::4] - coarse.q)))
+        rows.append(
+            Row(
+                f"step, PID, tau = {tau} s: max |q(dt) - q(dt/4)|, dt = {dt} s",
+                None,
+                diff,
+                "m or rad",
+                note="ROS2 (L-stable) at the paper's stiff actuators",
+            )
+        )
+
+    rms = {(r[0], r[1], r[2]): np.asarray(r[3:]) for r in rms_rows}
+    pid_name, ct_name = list(ctrls)
+    findings = []
+    for rname in refs:
+        p0, p1 = rms[rname, pid_name, 0.0].mean(), rms[rname, pid_name, tau].mean()
+        c0, c1 = rms[rname, ct_name, 0.0].mean(), rms[rname, ct_name, tau].mean()
+        verdict = "holds" if c1 < p1 and c1 <= 1.1 * c0 else "does not hold"
+        findings.append(
+            f"{rname}: mean normalised RMS error, PID {p0:.3g} (tau = 0) -> {p1:.3g} "
+            f"(tau = {tau} s); proposed {c0:.3g} -> {c1:.3g}. The paper's claim (the proposed "
+            f"controller removes the delay's effect, PID does not) {verdict} in this simulation."
+        )
+    findings.append(
+        "Why the proposed law fails with any delay: eq. (20) cancels the actuator's velocity "
+        "term a22 t q' (|a22| ~ 1e5-4e7 1/s) with the delayed velocity q'(t - tau). What remains "
+        "in the plant, a22 t (q'(t) - q'(t - tau)), is a velocity feedback of that size that holds "
+        "q'(t) close to q'(t - tau), so the joints can barely accelerate. PID acts through the "
+        "motor's own back-EMF damping and only loses phase to the delay."
+    )
+    return Section(
+        key="simulation",
+        title="Simulation: the delayed closed loop (Figs. 5-8)",
+        text=(
+            f"Paper plant (Tables 1-2), initial state at rest at q0 with a constant history, "
+            f"latency tau in the measured q and q'. ROS2 (L-stable Rosenbrock) at dt = {dt} s. "
+            "Controllers, both with a 5 rad/s bandwidth without delay: PID on voltages with "
+            "Kp = 5 N_v C_E, Ki = 5 Kp / 4, Kv = 0; the proposed delayed computed torque (eq. 17 "
+            "through eq. 20, exact model) with Kp = 25 1/s^2, Kv = 10 1/s. Table 4's gains are not "
+            "used: read in SI units they give joint time constants of 1e3-1e5 s (see Gains). "
+            "References: a step at t = 1 s and a 0.1 Hz sinusoid of 10 mm (prismatic) / 0.1 rad "
+            "(revolute) around q0; a smooth closed Cartesian loop (30, 20, 10 mm; stand-in for "
+            "Fig. 4, whose data the paper does not give) mapped to joints by inverse kinematics. "
+            "Errors are normalised by the reference amplitude."
+        ),
+        rows=rows,
+        tables=[
+            Table(
+                "Normalised RMS tracking error per joint",
+                ["reference", "controller", "tau [s]", *[f"q{i + 1}" for i in range(plant.n)]],
+                rms_rows,
+            )
+        ],
+        figures=[str(Path(f).relative_to(out_dir)) for f in figures],
+        findings=findings,
+    )
