@@ -137,3 +137,34 @@ def test_bad_input():
         DelayedPID([1.0], [1.0], [1.0], u_max=[0.0])
     with pytest.raises(ValueError, match="frequency must be >= 0"):
         JointSinusoid([0.0], [1.0], [-1.0])
+
+
+def test_gradients_reach_gains_and_delay_and_vmap_over_delays(slide):
+    """d(loss)/d(Kp, tau) through the delayed loop = central finite differences; a vmapped batch
+    of delays equals the serial runs."""
+    target = JointStep([0.0], [0.02], 0.05)
+
+    def loss(kp, tau):
+        sim = simulate(
+            slide,
+            DelayedPD(kp, jnp.zeros(1)),
+            target,
+            tau,
+            0.3,
+            1e-3,
+            x0=jnp.zeros(2),
+            max_delay=0.02,
+        )
+        return jnp.mean(sim.error**2) / 0.02**2
+
+    f = jax.jit(loss)
+    kp, tau = jnp.asarray([50.0]), 0.0123
+    g_kp, g_tau = jax.jit(jax.grad(loss, argnums=(0, 1)))(kp, tau)
+    eps = 1e-4
+    fd_kp = (f(kp + eps, tau) - f(kp - eps, tau)) / (2 * eps)
+    fd_tau = (f(kp, tau + 1e-6) - f(kp, tau - 1e-6)) / 2e-6
+    np.testing.assert_allclose(g_kp[0], fd_kp, rtol=1e-5)
+    np.testing.assert_allclose(g_tau, fd_tau, rtol=1e-4)
+    taus = jnp.asarray([0.0, 0.005, 0.0123])
+    batch = jax.jit(jax.vmap(lambda t: loss(kp, t)))(taus)
+    np.testing.assert_allclose(batch, [f(kp, float(t)) for t in taus], rtol=1e-12)
