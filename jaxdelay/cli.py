@@ -9,7 +9,7 @@ import sys
 def _reproduce(args) -> int:
     from jaxdelay.paper.reproduce import build_report
 
-    report = build_report(args.sections, out_dir=args.out)
+    report = build_report(args.sections, out_dir=args.out, write=True)
     md, js = report.write(args.out)
     print(f"wrote {md} and {js}")
     for s in report.sections:

@@ -6,6 +6,8 @@ Sections are built by the functions in :data:`SECTIONS`, in order; later parts o
 
 from __future__ import annotations
 
+import sys
+import time
 from pathlib import Path
 
 from jaxdelay.model.presets import PAPER_Q0, paper_plant
@@ -35,10 +37,11 @@ PREAMBLE = (
 )
 
 
-def build_report(sections=None, plant=None, out_dir="results") -> Report:
+def build_report(sections=None, plant=None, out_dir="results", write: bool = False) -> Report:
     """The reproduction report with the named ``sections`` (default: all, in order).
 
-    Sections that write figures or arrays put them under ``out_dir``.
+    Sections that write figures or arrays put them under ``out_dir``. With ``write``, the
+    report files are rewritten after every section, so an interrupted run keeps what it did.
     """
     plant = paper_plant() if plant is None else plant
     names = list(SECTIONS) if sections is None else list(sections)
@@ -47,10 +50,15 @@ def build_report(sections=None, plant=None, out_dir="results") -> Report:
         raise ValueError(f"unknown report section(s) {unknown}; allowed: {list(SECTIONS)}")
     report = Report("jaxdelay reproduction report", preamble=PREAMBLE)
     for name in names:
+        t = time.perf_counter()
+        print(f"[{name}] ...", file=sys.stderr, flush=True)
         report.add(SECTIONS[name](plant, out_dir))
+        if write:
+            report.write(out_dir)
+        print(f"[{name}] done in {time.perf_counter() - t:.1f} s", file=sys.stderr, flush=True)
     return report
 
 
 def reproduce(out_dir="results", sections=None) -> tuple[Path, Path]:
     """Build the report and write ``out_dir/report.md`` and ``out_dir/report.json``."""
-    return build_report(sections, out_dir=out_dir).write(out_dir)
+    return build_report(sections, out_dir=out_dir, write=True).write(out_dir)
