@@ -1,0 +1,203 @@
+"""Gradient-based design: an optax loop with positivity by log-parametrisation, a NaN guard,
+early stopping, a progress line and resumable checkpoints.
+
+The loop minimises ``loss(params)`` over a pytree of positive parameters (gains), optimising
+``log(params)`` so that every iterate stays positive. One jit-compiled step computes the loss and
+its gradient, clips the gradient norm, skips the update when the loss or gradient is not finite
+(the NaN guard) and applies the optax update. Everything is deterministic: no randomness is used.
+
+Checkpoints (``checkpoint`` path) hold the parameters, the optimiser state, the step count and the
+loss history; they are written atomically every ``checkpoint_every`` steps and at the end, and a
+run given an existing checkpoint resumes from it.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import sys
+import tempfile
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+
+
+class OptimizeResult(eqx.Module):
+    """Outcome of :func:`minimize`.
+
+    Attributes:
+        params: the best parameters found (same pytree as the initial ones).
+        losses: ``(steps,)`` loss at each step (before its update).
+        best_loss: loss of ``params``.  steps: steps taken in total (including resumed ones).
+        stopped: why the loop ended: ``"converged"``, ``"max_steps"`` or ``"non_finite"``.
+        skipped: number of steps whose update the NaN guard skipped.
+    """
+
+    params: object
+    losses: np.ndarray
+    best_loss: float
+    steps: int = eqx.field(static=True)
+    stopped: str = eqx.field(static=True)
+    skipped: int = eqx.field(static=True)
+
+
+def _check_positive_tree(params):
+    leaves = jax.tree_util.tree_leaves(params)
+    if not leaves:
+        raise ValueError("params must contain at least one array")
+    for leaf in leaves:
+        a = np.asarray(leaf, dtype=float)
+        if not np.all(np.isfinite(a)) or np.any(a <= 0):
+            raise ValueError(
+                f"params must be finite and > 0 (they are optimised in log space); got {a.tolist()}"
+            )
+
+
+def minimize(
+    loss: Callable,
+    params,
+    *,
+    optimizer: optax.GradientTransformation | None = None,
+    learning_rate: float = 0.05,
+    max_steps: int = 200,
+    clip_norm: float = 1.0,
+    patience: int = 20,
+    rtol: float = 1e-4,
+    checkpoint: str | os.PathLike | None = None,
+    checkpoint_every: int = 10,
+    progress: bool = True,
+) -> OptimizeResult:
+    """Minimise ``loss(params)`` over positive ``params`` with optax (adam by default).
+
+    Args:
+        loss: differentiable scalar function of the params pytree.
+        params: pytree of positive arrays (initial gains).
+        optimizer: an optax transformation; default ``adam(learning_rate)``. Gradients are taken
+            with respect to ``log(params)`` and clipped to global norm ``clip_norm`` first.
+        max_steps: step budget (including steps of a resumed run).
+        patience, rtol: stop when the best loss has not improved by a relative ``rtol`` for
+            ``patience`` steps.
+        checkpoint: file to write (atomically) and to resume from.
+        progress: print a progress line to stderr.
+    """
+    if max_steps < 1:
+        raise ValueError(f"max_steps must be >= 1; got {max_steps}")
+    if patience < 1:
+        raise ValueError(f"patience must be >= 1; got {patience}")
+    if not clip_norm > 0:
+        raise ValueError(f"clip_norm must be > 0; got {clip_norm}")
+    _check_positive_tree(params)
+    opt = optax.chain(
+        optax.clip_by_global_norm(clip_norm),
+        optimizer if optimizer is not None else optax.adam(learning_rate),
+    )
+    log_params = jax.tree_util.tree_map(lambda p: jnp.log(jnp.asarray(p, float)), params)
+    opt_state = opt.init(log_params)
+    step0, losses, best, best_loss, skipped = 0, [], log_params, np.inf, 0
+    if checkpoint is not None and Path(checkpoint).exists():
+        log_params, opt_state, best, meta = _load(checkpoint, log_params, opt_state)
+        step0, losses = meta["step"], meta["losses"]
+        best_loss, skipped = meta["best_loss"], meta["skipped"]
+
+    def log_loss(lp):
+        return loss(jax.tree_util.tree_map(jnp.exp, lp))
+
+    @eqx.filter_jit
+    def step(lp, state):
+        value, grad = jax.value_and_grad(log_loss)(lp)
+        finite = jnp.isfinite(value) & jnp.all(
+            jnp.stack([jnp.all(jnp.isfinite(g)) for g in jax.tree_util.tree_leaves(grad)])
+        )
+        grad = jax.tree_util.tree_map(lambda g: jnp.where(finite, g, 0.0), grad)
+        updates, new_state = opt.update(grad, state, lp)
+        new_lp = optax.apply_updates(lp, updates)
+        keep = lambda new, old: jnp.where(finite, new, old)  # noqa: E731
+        return (
+            jax.tree_util.tree_map(keep, new_lp, lp),
+            jax.tree_util.tree_map(keep, new_state, state),
+            value,
+            finite,
+        )
+
+    stopped, since_best, t_start = "max_steps", 0, time.perf_counter()
+    k = step0
+    for k in range(step0, max_steps):
+        new_lp, new_state, value, finite = step(log_params, opt_state)
+        value, finite = float(value), bool(finite)
+        losses.append(value)
+        if not finite:
+            skipped += 1
+            if skipped >= patience:
+                stopped = "non_finite"
+                break
+        elif value < best_loss * (1 - rtol):
+            best, best_loss, since_best = log_params, value, 0
+        else:
+            since_best += 1
+        log_params, opt_state = new_lp, new_state
+        if progress:
+            rate = (k + 1 - step0) / max(time.perf_counter() - t_start, 1e-9)
+            print(
+                f"\r  step {k + 1}/{max_steps}  loss {value:.6g}  best {best_loss:.6g}  "
+                f"({rate:.2f} steps/s)",
+                end="",
+                file=sys.stderr,
+                flush=True,
+            )
+        if checkpoint is not None and (k + 1) % checkpoint_every == 0:
+            _save(checkpoint, log_params, opt_state, best, k + 1, losses, best_loss, skipped)
+        if since_best >= patience:
+            stopped = "converged"
+            break
+    steps = len(losses)
+    if progress and steps > step0:
+        print(file=sys.stderr)
+    if checkpoint is not None:
+        _save(checkpoint, log_params, opt_state, best, steps, losses, best_loss, skipped)
+    return OptimizeResult(
+        params=jax.tree_util.tree_map(jnp.exp, best),
+        losses=np.asarray(losses),
+        best_loss=float(best_loss),
+        steps=steps,
+        stopped=stopped,
+        skipped=skipped,
+    )
+
+
+def _save(path, log_params, opt_state, best, step, losses, best_loss, skipped):
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    meta = {
+        "step": step,
+        "losses": [float(v) for v in losses],
+        "best_loss": float(best_loss),
+        "skipped": skipped,
+    }
+    try:
+        with os.fdopen(fd, "wb") as f:
+            header = json.dumps(meta).encode()
+            f.write(len(header).to_bytes(8, "little") + header)
+            eqx.tree_serialise_leaves(f, (log_params, opt_state, best))
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+
+
+def _load(path, log_params, opt_state):
+    with open(path, "rb") as f:
+        size = int.from_bytes(f.read(8), "little")
+        meta = json.loads(f.read(size))
+        try:
+            lp, state, best = eqx.tree_deserialise_leaves(f, (log_params, opt_state, log_params))
+        except Exception as e:  # a checkpoint of another problem (other shapes / optimiser)
+            raise ValueError(f"checkpoint {path} does not match these params/optimiser: {e}") from e
+    return lp, state, best, meta
