@@ -19,7 +19,7 @@ from jax import Array
 from jaxdelay.control.base import AbstractController
 from jaxdelay.model.plant import Plant, join_state, split_state
 from jaxdelay.reference.base import AbstractReference
-from jaxdelay.solver import RESULTS, SolverFailedError, solve_dde
+from jaxdelay.solver import RESULTS, ROS2, SolverFailedError, solve_dde
 
 
 class ClosedLoop(eqx.Module):
@@ -118,7 +118,10 @@ def simulate(
         tau: latency of the measured state [s], >= 0 (may be traced; then give ``max_delay``).
         t1: final time [s].  dt: step [s].
         x0: ``(2n,)`` plant state held for t <= 0; default: at rest on the reference at t = 0.
-        method: ``"ros2"`` (L-stable, for the paper's stiff actuators) or ``"rk4"``.
+        method: ``"ros2"`` (L-stable, for the paper's stiff actuators), ``"ros2-frozen"`` (the
+            same method with the loop's Jacobian frozen at the initial state: several times
+            cheaper per step and under ``grad``; stable while the stiff actuator modes do not
+            change much with the configuration), ``"rk4"``, or a stepper instance.
         max_delay: static bound on tau (see :func:`jaxdelay.solve_dde`).
 
     Returns:
@@ -133,6 +136,8 @@ def simulate(
     if x0.shape != (2 * n,):
         raise ValueError(f"x0 must have shape ({2 * n},); got {x0.shape}")
     y0 = jnp.concatenate([x0, jnp.zeros(controller.state_size)])
+    if method == "ros2-frozen":
+        method = ROS2(jacobian=jax.jacfwd(lambda y: loop(0.0, y, y0))(y0))
     sol = solve_dde(loop, y0, tau, t1, dt, method=method, max_delay=max_delay)
     return _post_process(loop, sol.ts, sol.xs, y0, sol.tau, sol.result, sol.divergence_time)
 

@@ -168,3 +168,16 @@ def test_gradients_reach_gains_and_delay_and_vmap_over_delays(slide):
     taus = jnp.asarray([0.0, 0.005, 0.0123])
     batch = jax.jit(jax.vmap(lambda t: loss(kp, t)))(taus)
     np.testing.assert_allclose(batch, [f(kp, float(t)) for t in taus], rtol=1e-12)
+
+
+def test_frozen_jacobian_ros2_matches_exact_on_paper_loop():
+    plant = jd.paper_plant()
+    q0 = jnp.asarray(jd.model.PAPER_Q0)
+    amp = jnp.asarray([0.01, 0.01, 0.1, 0.01, 0.1])
+    kp = 5 * plant.motors.back_emf_gain()
+    pid = DelayedPID(kp, 5 * kp / 4, jnp.zeros(5))
+    args = (plant, pid, JointStep(q0, q0 + amp, 0.2), 0.1, 1.5, 1e-3)
+    exact = simulate(*args, x0=join_state(q0, jnp.zeros(5)))
+    frozen = simulate(*args, x0=join_state(q0, jnp.zeros(5)), method="ros2-frozen")
+    # both order 2 at dt = 1 ms; they differ by their (different) O(dt^2) errors
+    assert float(jnp.max(jnp.abs((frozen.q - exact.q) / amp))) < 5e-3

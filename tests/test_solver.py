@@ -344,6 +344,20 @@ def test_stiff_ros2_bounded_and_accurate_rk4_reports_divergence():
         bad.raise_if_failed()
 
 
+def test_stiff_ros2_with_frozen_jacobian():
+    """ROS2 as a W-method: a fixed Jacobian (here the exact one at t = 0, constant for this
+    linear system) gives the same accuracy as the per-step Jacobian."""
+    from jaxdelay.solver import ROS2
+
+    vf, x0, truth = _stiff_system()
+    J = jax.jacfwd(lambda x: vf(0.0, x, jnp.zeros_like(x), None))(x0)
+    sol = solve_dde(vf, x0, 1.0, 3.0, 1e-3, method=ROS2(jacobian=J))
+    exact = solve_dde(vf, x0, 1.0, 3.0, 1e-3, method="ros2")
+    err = np.abs(np.asarray(sol.xs) - truth(np.asarray(sol.ts)))
+    assert int(sol.result) == RESULTS.SUCCESSFUL and err[5:].max() < 1e-5
+    np.testing.assert_allclose(sol.xs, exact.xs, rtol=1e-12, atol=1e-14)
+
+
 def test_traced_delay_out_of_range_is_flagged_not_raised():
     @jax.jit
     def run(tau):

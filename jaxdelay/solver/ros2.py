@@ -35,10 +35,16 @@ class ROS2(AbstractStepper):
     factorisation per step, no iterations: fixed cost, reverse-mode friendly. Stability function
     ``R(z) = (1 + (1 - 2 gamma) z + (gamma^2 - 2 gamma + 1/2) z^2) / (1 - gamma z)^2``,
     A-stable with ``R(-inf) = 0`` (L-stable). Stage times ``c = (0, 1)``.
+
+    With ``jacobian`` given (an ``(n, n)`` array, e.g. the Jacobian at a nominal point), ``J``
+    is that fixed matrix instead: still order 2 (a W-method), and stable as long as ``J``
+    captures the stiff modes; each step then costs two vector-field evaluations and one small
+    LU, and reverse mode no longer differentiates a Jacobian.
     """
 
     order: ClassVar[int] = 2
     name: ClassVar[str] = "ros2"
+    jacobian: jax.Array | None = None
 
     def step(
         self,
@@ -60,7 +66,7 @@ class ROS2(AbstractStepper):
         def f_of_state(z):
             return vector_field(t, z, xd1 + w1 * (z - x), args)
 
-        jac = jax.jacfwd(f_of_state)(x)
+        jac = jax.jacfwd(f_of_state)(x) if self.jacobian is None else self.jacobian
         n = x.shape[0]
         lu_piv = jsl.lu_factor(jnp.eye(n, dtype=x.dtype) - (_GAMMA * h) * jac)
         k1 = jsl.lu_solve(lu_piv, f1)

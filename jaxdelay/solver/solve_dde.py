@@ -136,7 +136,9 @@ def solve_dde(
             ``N = ceil((t1 - t0) / dt)``, so that ``t1`` is on the grid.
         args: pytree passed to ``vector_field`` (may be traced / vmapped / differentiated).
         method: ``"rk4"`` (explicit, order 4) or ``"ros2"`` (Rosenbrock, L-stable, order
-            2, for stiff problems). See :class:`RK4`, :class:`ROS2`.
+            2, for stiff problems), or a stepper instance such as ``ROS2(jacobian=J)``
+            (a frozen Jacobian: much cheaper steps and gradients). See :class:`RK4`,
+            :class:`ROS2`.
         t0: initial time (static Python float).
         max_delay: static Python float ``>= tau``; fixes the history buffer size
             ``ceil(max_delay / h) + 3``. Defaults to ``tau`` when ``tau`` is concrete; it
@@ -179,7 +181,7 @@ def solve_dde(
 
     past = history if callable(history) else ConstantHistory(jnp.asarray(history, dtype))
     return _solve(
-        METHODS[method](),
+        method if isinstance(method, AbstractStepper) else METHODS[method](),
         vector_field,
         past,
         jnp.asarray(tau, dtype),

@@ -9,6 +9,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from .stepper import AbstractStepper
+
 __all__ = ["is_concrete", "check_inputs"]
 
 
@@ -49,8 +51,10 @@ def check_inputs(
     Raises:
         ValueError: naming the offending argument (see :func:`solve_dde`).
     """
-    if method not in methods:
-        raise ValueError(f"method must be one of {sorted(methods)}, got {method!r}.")
+    if not isinstance(method, AbstractStepper) and method not in methods:
+        raise ValueError(
+            f"method must be one of {sorted(methods)} or a stepper instance, got {method!r}."
+        )
     if not callable(vector_field):
         raise ValueError("vector_field must be callable f(t, x, x_delayed, args).")
     t0 = _static_float(t0, "t0")
