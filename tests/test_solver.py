@@ -422,11 +422,11 @@ def test_traced_tau_without_max_delay_is_a_clear_error():
 # --------------------------------------------------------------------------------------
 # memory of long reverse-mode runs
 # --------------------------------------------------------------------------------------
-def _long_loss(a, tau, n_steps):
+def _long_loss(a, tau, n_steps, dt=1e-3, max_delay=0.5):
     def vf(t, x, xd, a):
         return -x + a * jnp.tanh(xd)
 
-    sol = solve_dde(vf, jnp.ones(2), tau, n_steps * 1e-3, 1e-3, args=a, max_delay=0.5)
+    sol = solve_dde(vf, jnp.ones(2), tau, n_steps * dt, dt, args=a, max_delay=max_delay)
     return jnp.sum(sol.xs[-1] ** 2)
 
 
@@ -437,6 +437,11 @@ def test_million_step_gradient_memory_is_bounded():
     grad = jax.jit(jax.grad(_long_loss, argnums=(0, 1)), static_argnums=2)
     mem = grad.lower(0.5, 0.3, 1_000_000).compile().memory_analysis()
     assert mem.temp_size_in_bytes < 150e6
+    # a long history (tau = 1 at dt = 2e-5: 50 003-point buffer): with segments of sqrt(N)
+    # steps the stored buffers alone were 7.8 GiB; sqrt(N M) segments balance the two terms
+    long = jax.jit(jax.grad(_long_loss, argnums=(0, 1)), static_argnums=(2, 3, 4))
+    mem = long.lower(0.5, 0.9, 1_000_000, 2e-5, 1.0).compile().memory_analysis()
+    assert mem.temp_size_in_bytes < 1e9
 
 
 @pytest.mark.slow

@@ -145,7 +145,7 @@ def solve_dde(
             is required when ``tau`` is traced. A traced ``tau`` outside
             ``[0, max_delay]`` is clipped and flagged in ``Solution.result``.
         checkpoint_every: steps per checkpointed segment (static int); default
-            ``ceil(sqrt(N))``. Reverse-mode memory is about
+            ``ceil(sqrt(N M))``, M the buffer length. Reverse-mode memory is about
             ``N / checkpoint_every`` ring buffers plus ``checkpoint_every`` steps of
             residuals.
 
@@ -176,7 +176,9 @@ def solve_dde(
     n_steps = max(1, math.ceil((t1 - t0) / dt - 1e-9))
     h = (t1 - t0) / n_steps
     buffer_size = math.ceil(max_delay / h - 1e-9) + 3
-    segment = checkpoint_every or max(1, math.ceil(math.sqrt(n_steps)))
+    # reverse mode stores N / segment carries (each holding the M-point ring buffer) plus one
+    # segment of per-step residuals: segment ~ sqrt(N M) balances the two
+    segment = checkpoint_every or max(1, math.ceil(math.sqrt(n_steps * buffer_size)))
     segment = min(segment, n_steps)
 
     past = history if callable(history) else ConstantHistory(jnp.asarray(history, dtype))
