@@ -29,10 +29,11 @@ def joint_panels(ts, series: dict, joint_types, title: str, path, reference=None
             ax.plot(ts, np.asarray(values)[:, i] * scale, lw=1.2, label=label)
         ax.set_ylabel(f"q{i + 1} [{unit}]")
         ax.grid(alpha=0.3)
-    axes[0].legend(loc="best", fontsize=8, ncol=3)
     axes[-1].set_xlabel("t [s]")
-    fig.suptitle(title, fontsize=10)
-    fig.tight_layout()
+    handles, labels = axes[0].get_legend_handles_labels()
+    fig.suptitle(title, fontsize=10, y=0.995)
+    fig.legend(handles, labels, loc="upper center", ncol=3, fontsize=8, bbox_to_anchor=(0.5, 0.975))
+    fig.tight_layout(rect=(0, 0, 1, 0.93))
     return _save(fig, path)
 
 
