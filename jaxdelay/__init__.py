@@ -2,11 +2,14 @@
 
 from jaxdelay import control, model, reference, solver, stability
 from jaxdelay.closed_loop import ClosedLoop, Simulation, simulate
+from jaxdelay.linearize import Linearization, linearize
 from jaxdelay.model import DCMotors, OpenChain, Plant, paper_plant
 from jaxdelay.solver import RESULTS, Solution, SolverFailedError, solve_dde
 
 __all__ = [
     "ClosedLoop",
+    "Linearization",
+    "linearize",
     "Simulation",
     "control",
     "reference",

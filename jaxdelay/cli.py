@@ -21,6 +21,28 @@ def _reproduce(args) -> int:
     return 0
 
 
+def _stability(args) -> int:
+    from jaxdelay.model.presets import PAPER_Q0, paper_plant
+    from jaxdelay.paper.model_stability_section import CONTROLLERS, model_stability_section
+    from jaxdelay.report import Report
+
+    if not (args.tau >= 0 and args.tau < float("inf")):
+        raise ValueError(f"--tau must be a finite delay >= 0 [s]; got {args.tau}")
+    names = None if args.controller is None else [args.controller]
+    if names is not None and args.controller not in CONTROLLERS:
+        raise ValueError(f"--controller must be one of {list(CONTROLLERS)}; got {args.controller}")
+    section = model_stability_section(
+        paper_plant(), args.out, PAPER_Q0, tau=args.tau, controllers=names, n_taus=args.n_taus
+    )
+    report = Report("jaxdelay stability report")
+    report.add(section)
+    md, js = report.write(args.out)
+    print(f"wrote {md} and {js}")
+    for f in section.findings:
+        print(f"  - {f}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="jaxdelay",
@@ -45,6 +67,35 @@ def build_parser() -> argparse.ArgumentParser:
         help="only these report sections (default: all)",
     )
     rep.set_defaults(func=_reproduce)
+    stab = sub.add_parser(
+        "stability",
+        help="linearise the paper's robot under a controller and analyse eq. (21)",
+        description="Linearise the paper's robot (Tables 1-2, at rest on q0) under the delayed "
+        "PD with eq. (19) gains, the PID or the delayed computed torque (eqs. 12-13 by "
+        "autodiff); report the spectral abscissa and rightmost roots at TAU, the critical "
+        "delay, Theorem 1 and a tau chart. Writes DIR/report.md, DIR/report.json and "
+        "DIR/figures/.",
+    )
+    stab.add_argument(
+        "--out", default="results", metavar="DIR", help="output directory (default: results)"
+    )
+    stab.add_argument(
+        "--tau", type=float, default=0.2, help="delay to examine [s], >= 0 (default: 0.2)"
+    )
+    stab.add_argument(
+        "--controller",
+        default=None,
+        metavar="NAME",
+        help="pd, pid or computed-torque (default: all three)",
+    )
+    stab.add_argument(
+        "--n-taus",
+        type=int,
+        default=48,
+        metavar="T",
+        help="points of the tau chart, log-spaced in [1e-4, 300] s (default: 48)",
+    )
+    stab.set_defaults(func=_stability)
     return parser
 
 

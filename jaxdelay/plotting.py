@@ -61,3 +61,80 @@ def _save(fig, path) -> Path:
     plt.close(fig)
     tmp.replace(path)
     return path
+
+
+def tau_chart_plot(
+    taus, series: dict, title: str, path, critical: dict | None = None, logx: bool = True
+) -> Path:
+    """Spectral abscissa against the delay; ``series`` maps a label to ``(T,)`` [1/s].
+
+    ``critical`` maps a label to a critical delay [s] drawn as a vertical line. The y axis is
+    symmetric-log so that abscissae of 1e-6 and 1e0 are both visible.
+    """
+    fig, ax = plt.subplots(figsize=(7, 3.4))
+    taus = np.asarray(taus)
+    for label, values in series.items():
+        ax.plot(taus, np.asarray(values), lw=1.3, label=label)
+    for label, tc in (critical or {}).items():
+        if np.isfinite(tc) and tc > 0:
+            ax.axvline(tc, ls=":", lw=1.0, color="0.3")
+            ax.annotate(label, (tc, 0), fontsize=7, rotation=90, va="bottom", ha="right")
+    ax.axhline(0.0, color="k", lw=0.8)
+    if logx:
+        ax.set_xscale("log")
+    vals = np.concatenate([np.abs(np.asarray(v)).ravel() for v in series.values()])
+    vals = vals[np.isfinite(vals) & (vals > 0)]
+    ax.set_yscale("symlog", linthresh=float(max(np.min(vals), 1e-12)) if vals.size else 1e-6)
+    ax.set_xlabel("tau [s]")
+    ax.set_ylabel("spectral abscissa [1/s]")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    ax.set_title(title, fontsize=10)
+    fig.tight_layout()
+    return _save(fig, path)
+
+
+def theorem1_chart_plot(taus, abscissa, horizon, title: str, path) -> Path:
+    """Theorem 1's horizon [s] (left axis, log) beside the exact spectral abscissa (right axis)
+    over the delay; infinite horizons are drawn at the top of the axis."""
+    taus, abscissa, horizon = (np.asarray(v, dtype=float) for v in (taus, abscissa, horizon))
+    fig, ax = plt.subplots(figsize=(7, 3.4))
+    finite = horizon[np.isfinite(horizon) & (horizon > 0)]
+    top = 10 * finite.max() if finite.size else 1.0
+    shown = np.where(np.isinf(horizon), top, np.where(horizon > 0, horizon, np.nan))
+    ax.plot(taus, shown, "C0", lw=1.3, label="Theorem 1 horizon (inf drawn at top)")
+    ax.set_yscale("log")
+    ax.set_xlabel("tau [s]")
+    ax.set_ylabel("horizon [s]", color="C0")
+    ax2 = ax.twinx()
+    ax2.plot(taus, abscissa, "C3", lw=1.3, label="spectral abscissa")
+    ax2.axhline(0.0, color="C3", lw=0.6, ls=":")
+    ax2.set_ylabel("spectral abscissa [1/s]", color="C3")
+    lines = ax.get_lines()[:1] + ax2.get_lines()[:1]
+    ax.legend(lines, [ln.get_label() for ln in lines], fontsize=8, loc="best")
+    ax.grid(alpha=0.3)
+    ax.set_title(title, fontsize=10)
+    fig.tight_layout()
+    return _save(fig, path)
+
+
+def gain_chart_plot(Kp, Kv, abscissa, title: str, path, xlabel="Kp", ylabel="Kv") -> Path:
+    """Spectral abscissa ``(V, P)`` over a gain grid, with the stability boundary (level 0)."""
+    Kp, Kv, abscissa = np.asarray(Kp), np.asarray(Kv), np.asarray(abscissa, dtype=float)
+    fig, ax = plt.subplots(figsize=(6, 4.2))
+    mag = np.sign(abscissa) * np.log10(
+        1.0
+        + np.abs(abscissa)
+        / max(np.nanmin(np.abs(abscissa[np.abs(abscissa) > 0]), initial=1.0), 1e-300)
+    )
+    mesh = ax.pcolormesh(Kp, Kv, mag, shading="auto", cmap="coolwarm")
+    fig.colorbar(mesh, ax=ax, label="sign(a) log10(1 + |a| / min|a|)")
+    if np.nanmin(abscissa) < 0 < np.nanmax(abscissa):
+        ax.contour(Kp, Kv, abscissa, levels=[0.0], colors="k", linewidths=1.2)
+    if Kp.min() > 0 and Kp.max() / Kp.min() > 50:
+        ax.set_xscale("log")
+    ax.set_xlabel(xlabel)
+    ax.set_ylabel(ylabel)
+    ax.set_title(title, fontsize=10)
+    fig.tight_layout()
+    return _save(fig, path)

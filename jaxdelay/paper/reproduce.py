@@ -14,6 +14,7 @@ from jaxdelay.model.presets import PAPER_Q0, paper_plant
 from jaxdelay.paper.actuator_section import actuator_section
 from jaxdelay.paper.gains_section import gains_section
 from jaxdelay.paper.model_section import model_section
+from jaxdelay.paper.model_stability_section import model_stability_section
 from jaxdelay.paper.simulation_section import simulation_section
 from jaxdelay.paper.stability_section import printed_matrices_section
 from jaxdelay.report import Report
@@ -25,6 +26,7 @@ SECTIONS = {
     "gains": lambda plant, out: gains_section(plant, PAPER_Q0),
     "printed_stability": lambda plant, out: printed_matrices_section(),
     "simulation": lambda plant, out: simulation_section(plant, PAPER_Q0, out),
+    "model_stability": lambda plant, out: model_stability_section(plant, out, PAPER_Q0),
 }
 
 PREAMBLE = (
