@@ -27,7 +27,7 @@ import jax.numpy as jnp
 from jax import Array
 
 from jaxdelay.closed_loop import ClosedLoop
-from jaxdelay.model.plant import join_state, split_state
+from jaxdelay.model.plant import join_state
 
 __all__ = ["Linearization", "linearize", "nominal_state"]
 
@@ -119,7 +119,3 @@ def linearize(loop: ClosedLoop, t=0.0, y=None, y_delayed=None) -> Linearization:
     A0, A1, B, u, r = _linearize(loop, t, y, y_delayed)
     return Linearization(A0, A1, B, t, y, y_delayed, u, r, loop.plant.n)
 
-
-def joint_split(lin: Linearization) -> tuple[Array, Array]:
-    """Nominal ``(q, q')`` of the plant part of ``lin.y``, each ``(n,)``."""
-    return split_state(lin.y[: 2 * lin.n])
