@@ -16,7 +16,6 @@ from __future__ import annotations
 import json
 import os
 import sys
-import tempfile
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -26,6 +25,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import optax
+
+from jaxdelay.io import atomic_open
 
 
 class OptimizeResult(eqx.Module):
@@ -171,25 +172,16 @@ def minimize(
 
 
 def _save(path, log_params, opt_state, best, step, losses, best_loss, skipped):
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
     meta = {
         "step": step,
         "losses": [float(v) for v in losses],
         "best_loss": float(best_loss),
         "skipped": skipped,
     }
-    try:
-        with os.fdopen(fd, "wb") as f:
-            header = json.dumps(meta).encode()
-            f.write(len(header).to_bytes(8, "little") + header)
-            eqx.tree_serialise_leaves(f, (log_params, opt_state, best))
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+    with atomic_open(path, "wb") as f:
+        header = json.dumps(meta).encode()
+        f.write(len(header).to_bytes(8, "little") + header)
+        eqx.tree_serialise_leaves(f, (log_params, opt_state, best))
 
 
 def _load(path, log_params, opt_state):
