@@ -1,24 +1,175 @@
-"""Learning the voltage PD gains of eq. (18) by gradient descent through the delayed loop.
+"""Design problems for the voltage PD of eq. (18): metrics, a weighted loss, and learning.
 
-The design variable is the pytree ``{"Kp": (n,), "Kv": (n,)}`` of positive gains; the loss is the
-tracking objective of :mod:`jaxdelay.objectives` (per-joint normalised ISE, averaged over joints)
-plus an optional control-effort term, evaluated by :func:`jaxdelay.simulate` with the loop's
-Jacobian frozen (``"ros2-frozen"``) so that each gradient costs a few forward runs.
+A :class:`PDDesign` fixes everything but the gains ``{"Kp": (n,), "Kv": (n,)}``: the plant, a
+reference, the delay, the simulation horizon and the weights of the loss terms. Its
+:meth:`~PDDesign.metrics` returns every design metric of a gain set (per joint where that makes
+sense), and :meth:`~PDDesign.loss` their weighted combination, a differentiable scalar:
+
+================  =====================================================================  ========
+term              definition                                                             unit
+================  =====================================================================  ========
+``tracking``      mean_i (1/T) int ((q_ref,i - q_i) / scale_i)^2 dt (normalised ISE)       1
+``effort``        mean_i (1/T) int (u_i / u_scale)^2 dt                                    1
+``voltage``       mean_i (1/T) int max(|u_i| - u_max, 0)^2 dt / u_max^2                    1
+``abscissa``      max(sigma + abscissa_target, 0), sigma = spectral abscissa of eq. (21)   1/s
+``theorem1``      max(-margin, 0), margin of Theorem 1 / eq. (23) at ``t_final``            1
+================  =====================================================================  ========
+
+The tracking terms come from :func:`jaxdelay.simulate` with the loop's Jacobian frozen
+(``"ros2-frozen"``), so a gradient costs a few forward runs. The stability terms linearise the
+loop by autodiff at rest on the reference at t = 0 (:func:`jaxdelay.linearize`, eqs. 12-13) and
+evaluate :func:`jaxdelay.stability.spectral_abscissa` (implicit-function gradients) and
+:func:`jaxdelay.stability.theorem1` on (A_L0, A_L1). Terms with weight 0 are not computed.
 """
 
 from __future__ import annotations
 
-import jax.numpy as jnp
+import dataclasses
 
-from jaxdelay.closed_loop import simulate
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax import Array
+
+from jaxdelay.closed_loop import ClosedLoop, simulate
 from jaxdelay.control.pd import DelayedPD
+from jaxdelay.linearize import linearize
 from jaxdelay.model.plant import Plant, join_state
-from jaxdelay.objectives import control_effort, tracking_error
+from jaxdelay.objectives import control_effort, tracking_error, voltage_excess
 from jaxdelay.optimize import OptimizeResult, minimize
 from jaxdelay.reference.base import AbstractReference
+from jaxdelay.stability import spectral_abscissa, theorem1
+
+__all__ = ["LOSS_TERMS", "PDDesign", "learn_pd_gains", "pd_design"]
+
+#: names of the loss terms, in the order of the table above
+LOSS_TERMS = ("tracking", "effort", "voltage", "abscissa", "theorem1")
 
 
-def pd_tracking_loss(
+class PDDesign(eqx.Module):
+    """A delayed-PD design problem; build it with :func:`pd_design` (which checks the input).
+
+    Attributes:
+        plant, reference: the loop's plant and reference.  scale: ``(n,)`` joint amplitudes
+            [m or rad] that normalise the tracking error.  tau: delay [s] (a leaf: vmap over it).
+        x0: ``(2n,)`` initial (and history) plant state.  u_scale [V], u_max [V]: voltage scales.
+        alpha, beta: Theorem 1 bounds on squared norms.  t_final: where its margin is taken [s].
+        abscissa_target: decay rate [1/s] below which the ``abscissa`` term starts to count.
+        t1, dt: horizon and step [s].  weights: ``((term, weight), ...)``.  N: Chebyshev degree.
+        max_delay: static bound on ``tau`` [s] (the history buffer's length).
+    """
+
+    plant: Plant
+    reference: AbstractReference
+    scale: Array
+    tau: Array
+    x0: Array
+    u_scale: Array
+    u_max: Array
+    alpha: Array
+    beta: Array
+    t_final: Array
+    abscissa_target: Array
+    t1: float = eqx.field(static=True)
+    dt: float = eqx.field(static=True)
+    weights: tuple = eqx.field(static=True)
+    N: int = eqx.field(static=True)
+    max_delay: float = eqx.field(static=True)
+
+    @property
+    def n(self) -> int:
+        return self.plant.n
+
+    def weight(self, term: str) -> float:
+        return dict(self.weights).get(term, 0.0)
+
+    def with_delay(self, tau) -> PDDesign:
+        """The same problem at delay ``tau`` (traceable; must stay <= ``max_delay``)."""
+        return eqx.tree_at(lambda d: d.tau, self, jnp.asarray(tau, float))
+
+    def loop(self, gains) -> ClosedLoop:
+        return ClosedLoop(self.plant, DelayedPD(gains["Kp"], gains["Kv"]), self.reference)
+
+    def simulate(self, gains, dt: float | None = None):
+        """The delayed closed loop with these gains (``dt`` overrides the design's step)."""
+        return simulate(
+            self.plant,
+            DelayedPD(gains["Kp"], gains["Kv"]),
+            self.reference,
+            self.tau,
+            self.t1,
+            self.dt if dt is None else dt,
+            x0=self.x0,
+            method="ros2-frozen",
+            max_delay=self.max_delay,
+        )
+
+    def _tracking_metrics(self, gains, dt=None) -> dict:
+        sim = self.simulate(gains, dt)
+        return {
+            "tracking": tracking_error(sim, self.scale),
+            "effort": control_effort(sim, self.u_scale),
+            "voltage": voltage_excess(sim, self.u_max) / self.u_max**2,
+            "failed": sim.result != 0,
+        }
+
+    def _stability_metrics(self, gains) -> dict:
+        lin = linearize(self.loop(gains))
+        sigma = spectral_abscissa(lin.A0, lin.A1, self.tau, N=self.N)
+        th = theorem1(lin.A0, lin.A1, self.tau, self.alpha, self.beta, t_final=self.t_final)
+        return {
+            "abscissa": sigma,
+            "stable": sigma < 0,
+            "theorem1_lambda_max": th.lambda_max,
+            "theorem1_margin": th.margin,
+            "theorem1_horizon": th.horizon,
+        }
+
+    def metrics(self, gains, dt: float | None = None) -> dict:
+        """Every metric of a gain set (traceable; vmap over gains or over :meth:`with_delay`).
+
+        Returns a dict: ``tracking``, ``effort``, ``voltage`` ``(n,)`` per joint (the terms of
+        the table in the module docstring before the mean over joints); ``failed`` (the
+        simulation did not finish); ``abscissa`` [1/s], ``stable``; ``theorem1_lambda_max``
+        [1/s], ``theorem1_margin``, ``theorem1_horizon`` [s] (Theorem 1 on the linearised loop).
+        """
+        return {**self._tracking_metrics(gains, dt), **self._stability_metrics(gains)}
+
+    def terms(self, gains) -> dict:
+        """The loss terms with nonzero weight, each a scalar (see the module docstring)."""
+        out = {}
+        if any(self.weight(t) for t in ("tracking", "effort", "voltage")):
+            m = self._tracking_metrics(gains)
+            for t in ("tracking", "effort", "voltage"):
+                if self.weight(t):
+                    out[t] = jnp.mean(m[t])
+        if self.weight("abscissa") or self.weight("theorem1"):
+            lin = linearize(self.loop(gains))
+            if self.weight("abscissa"):
+                sigma = spectral_abscissa(lin.A0, lin.A1, self.tau, N=self.N)
+                out["abscissa"] = jnp.maximum(sigma + self.abscissa_target, 0.0)
+            if self.weight("theorem1"):
+                th = theorem1(lin.A0, lin.A1, self.tau, self.alpha, self.beta, t_final=self.t_final)
+                out["theorem1"] = jnp.maximum(-th.margin, 0.0)
+        return out
+
+    def loss(self, gains) -> Array:
+        """``sum_k weight_k * term_k``: the differentiable design objective."""
+        return sum(self.weight(t) * v for t, v in self.terms(gains).items())
+
+    def __call__(self, gains) -> Array:
+        return self.loss(gains)
+
+
+def _positive(name, value):
+    v = float(value)
+    if not (np.isfinite(v) and v > 0):
+        raise ValueError(f"{name} must be a finite number > 0; got {value!r}")
+    return v
+
+
+def pd_design(
     plant: Plant,
     reference: AbstractReference,
     tau: float,
@@ -27,47 +178,101 @@ def pd_tracking_loss(
     scale,
     *,
     x0=None,
-    effort_weight: float = 0.0,
+    weights: dict | None = None,
     u_scale: float = 1.0,
+    u_max: float = 24.0,
+    alpha: float = 1.0,
+    beta: float = 2.0,
+    t_final: float = 0.0,
+    abscissa_target: float = 0.0,
+    N: int = 24,
     max_delay: float | None = None,
-):
-    """A function ``gains -> loss`` for the delayed PD of eq. (18).
+) -> PDDesign:
+    """Build and check a :class:`PDDesign`.
 
-    ``loss = mean_i ISE_i + effort_weight * mean_i effort_i`` with ISE the normalised integrated
-    squared tracking error (:func:`jaxdelay.objectives.tracking_error`, ``scale`` the joint
-    amplitudes) and effort the mean squared voltage over ``u_scale`` [V].
+    Args:
+        plant, reference: the loop's parts.  tau: delay [s] >= 0.  t1 > 0, dt > 0: horizon, step.
+        scale: ``(n,)`` or scalar joint amplitudes [m or rad], > 0.
+        x0: ``(2n,)`` initial plant state; default at rest on the reference at t = 0.
+        weights: ``{term: weight >= 0}`` over :data:`LOSS_TERMS`; default ``{"tracking": 1}``.
+        u_scale, u_max: voltage scales [V] > 0.  alpha, beta: Theorem 1 bounds > 0.
+        t_final: [s] >= 0.  abscissa_target: [1/s] >= 0.  N: Chebyshev degree >= 4.
+        max_delay: bound on the delays this design will be evaluated at [s]; default ``tau``.
     """
+    if not isinstance(plant, Plant):
+        raise ValueError(f"plant must be a jaxdelay.Plant; got {type(plant).__name__}")
+    if not isinstance(reference, AbstractReference):
+        raise ValueError(f"reference must be a jaxdelay reference; got {type(reference).__name__}")
+    n = plant.n
+    tau = float(tau)
+    if not (np.isfinite(tau) and tau >= 0):
+        raise ValueError(f"tau must be a finite delay >= 0 [s]; got {tau!r}")
+    t1, dt = _positive("t1", t1), _positive("dt", dt)
+    if dt > t1:
+        raise ValueError(f"dt must be <= t1; got dt = {dt}, t1 = {t1}")
+    scale = np.broadcast_to(np.asarray(scale, float), (n,)).copy()
+    if not np.all(np.isfinite(scale) & (scale > 0)):
+        raise ValueError(f"scale must be finite and > 0 for every joint; got {scale.tolist()}")
+    weights = {"tracking": 1.0} if weights is None else dict(weights)
+    unknown = set(weights) - set(LOSS_TERMS)
+    if unknown:
+        raise ValueError(f"unknown loss terms {sorted(unknown)}; allowed: {list(LOSS_TERMS)}")
+    for k, w in weights.items():
+        if not (np.isfinite(float(w)) and float(w) >= 0):
+            raise ValueError(f"weights[{k!r}] must be a finite number >= 0; got {w!r}")
+    if not any(float(w) > 0 for w in weights.values()):
+        raise ValueError(f"at least one weight must be > 0; got {weights}")
+    for name, v in (("t_final", t_final), ("abscissa_target", abscissa_target)):
+        if not (np.isfinite(float(v)) and float(v) >= 0):
+            raise ValueError(f"{name} must be a finite number >= 0; got {v!r}")
+    if int(N) < 4:
+        raise ValueError(f"N must be an integer >= 4; got {N!r}")
+    max_delay = tau if max_delay is None else float(max_delay)
+    if not (np.isfinite(max_delay) and max_delay >= tau):
+        raise ValueError(f"max_delay must be finite and >= tau = {tau}; got {max_delay!r}")
     if x0 is None:
-        x0 = join_state(reference(0.0).q, jnp.zeros(plant.n))
-    max_delay = tau if max_delay is None else max_delay
+        x0 = join_state(reference(0.0).q, jnp.zeros(n))
+    x0 = jnp.asarray(x0, float)
+    if x0.shape != (2 * n,):
+        raise ValueError(f"x0 must have shape ({2 * n},); got {x0.shape}")
+    return PDDesign(
+        plant=plant,
+        reference=reference,
+        scale=jnp.asarray(scale),
+        tau=jnp.asarray(tau),
+        x0=x0,
+        u_scale=jnp.asarray(_positive("u_scale", u_scale)),
+        u_max=jnp.asarray(_positive("u_max", u_max)),
+        alpha=jnp.asarray(_positive("alpha", alpha)),
+        beta=jnp.asarray(_positive("beta", beta)),
+        t_final=jnp.asarray(float(t_final)),
+        abscissa_target=jnp.asarray(float(abscissa_target)),
+        t1=t1,
+        dt=dt,
+        weights=tuple(sorted((k, float(w)) for k, w in weights.items() if float(w) > 0)),
+        N=int(N),
+        max_delay=max_delay,
+    )
 
-    def loss(gains):
-        sim = simulate(
-            plant,
-            DelayedPD(gains["Kp"], gains["Kv"]),
-            reference,
-            tau,
-            t1,
-            dt,
-            x0=x0,
-            method="ros2-frozen",
-            max_delay=max_delay,
-        )
-        value = jnp.mean(tracking_error(sim, scale))
-        if effort_weight:
-            value = value + effort_weight * jnp.mean(control_effort(sim, u_scale))
-        return value
 
-    return loss
+def with_max_delay(design: PDDesign, max_delay: float) -> PDDesign:
+    """The same design with a longer history buffer (for sweeps over larger delays)."""
+    return dataclasses.replace(design, max_delay=max(float(max_delay), design.max_delay))
 
 
-def learn_pd_gains(loss, initial: dict, **minimize_kwargs) -> OptimizeResult:
-    """Minimise ``loss`` (e.g. from :func:`pd_tracking_loss`) from ``initial`` gains."""
+def learn_pd_gains(design: PDDesign, initial: dict, **minimize_kwargs) -> OptimizeResult:
+    """Minimise ``design.loss`` from ``initial`` gains with :func:`jaxdelay.optimize.minimize`."""
     missing = {"Kp", "Kv"} - set(initial)
     if missing:
         raise ValueError(f"initial gains must have keys 'Kp' and 'Kv'; missing {sorted(missing)}")
-    return minimize(
-        loss,
-        {"Kp": jnp.asarray(initial["Kp"], float), "Kv": jnp.asarray(initial["Kv"], float)},
-        **minimize_kwargs,
-    )
+    n = design.n
+    gains = {}
+    for k in ("Kp", "Kv"):
+        v = jnp.broadcast_to(jnp.asarray(initial[k], float), (n,))
+        gains[k] = v
+    return minimize(design.loss, gains, **minimize_kwargs)
+
+
+def gains_to_numpy(gains) -> dict:
+    """``{"Kp": list, "Kv": list}`` for JSON."""
+    return {k: np.asarray(v, float).tolist() for k, v in jax.device_get(gains).items()}

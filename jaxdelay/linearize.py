@@ -118,4 +118,3 @@ def linearize(loop: ClosedLoop, t=0.0, y=None, y_delayed=None) -> Linearization:
     y_delayed = y if y_delayed is None else _check_point("y_delayed", y_delayed, m)
     A0, A1, B, u, r = _linearize(loop, t, y, y_delayed)
     return Linearization(A0, A1, B, t, y, y_delayed, u, r, loop.plant.n)
-

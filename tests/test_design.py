@@ -1,14 +1,20 @@
-"""Gradient-based PD design on a one-joint plant with a known optimum direction."""
+"""Design metrics and losses of the delayed PD: gradients against finite differences, learning on a
+one-joint plant with a known optimum interval, and the stability terms against their definitions."""
 
+import jax
 import jax.numpy as jnp
 import numpy as np
+import pytest
 
-from jaxdelay.design import learn_pd_gains, pd_tracking_loss
+from jaxdelay.design import learn_pd_gains, pd_design
+from jaxdelay.linearize import linearize
 from jaxdelay.model import DCMotors, OpenChain, Plant, paper_motors
 from jaxdelay.reference import JointStep
+from jaxdelay.stability import spectral_abscissa
 
 
-def test_learning_reduces_tracking_loss_and_keeps_gains_positive():
+@pytest.fixture(scope="module")
+def slide():
     chain = OpenChain(
         "P",
         axes=[[1, 0, 0]],
@@ -19,14 +25,20 @@ def test_learning_reduces_tracking_loss_and_keeps_gains_positive():
     )
     m = paper_motors()
     motor = DCMotors(**{k: getattr(m, k)[:1] for k in ("R_R", "J_M", "N_v", "C_M", "C_E", "N_m")})
-    plant = Plant(chain, motor)
-    loss = pd_tracking_loss(
-        plant, JointStep([0.0], [0.01], 0.1), 0.05, 1.0, 2e-3, 0.01, x0=jnp.zeros(2)
-    )
+    return Plant(chain, motor)
+
+
+def _design(plant, **kw):
+    ref = JointStep([0.0], [0.01], 0.1)
+    return pd_design(plant, ref, 0.05, 1.0, 2e-3, 0.01, x0=jnp.zeros(2), **kw)
+
+
+def test_learning_reduces_tracking_loss_and_keeps_gains_positive(slide):
+    design = _design(slide)
     # without delay a larger Kp is always better; with tau = 0.05 s the loop has an optimum
     # bandwidth below ~1/tau, so the learned Kp / (N_v C_E) must land between 1 and 1/tau
     res = learn_pd_gains(
-        loss,
+        design,
         {"Kp": [1.0], "Kv": [1e-3]},
         learning_rate=0.2,
         max_steps=60,
@@ -34,6 +46,67 @@ def test_learning_reduces_tracking_loss_and_keeps_gains_positive():
         progress=False,
     )
     assert res.best_loss < 0.5 * float(res.losses[0])
-    bandwidth = float(res.params["Kp"][0] / motor.back_emf_gain()[0])
+    bandwidth = float(res.params["Kp"][0] / slide.motors.back_emf_gain()[0])
     assert 1.0 < bandwidth < 1 / 0.05
     assert np.all(np.asarray(res.params["Kv"]) > 0)
+
+
+def _fd(f, gains, key, h=1e-5):
+    """Central difference of f with respect to log(gains[key]) (relative step h)."""
+    up = {**gains, key: gains[key] * jnp.exp(h)}
+    dn = {**gains, key: gains[key] * jnp.exp(-h)}
+    return (float(f(up)) - float(f(dn))) / (2 * h)
+
+
+@pytest.mark.parametrize(
+    "weights",
+    [
+        {"tracking": 1.0, "effort": 0.3},
+        {"voltage": 1.0},
+        {"abscissa": 1.0},
+        {"theorem1": 1.0},
+    ],
+)
+def test_each_loss_term_gradient_matches_finite_differences(slide, weights):
+    # u_max below the step's initial voltage so the voltage term is active; a 50 1/s abscissa
+    # target and a 1 s Theorem-1 horizon so the hinge terms are active too
+    design = _design(slide, weights=weights, u_max=0.005, abscissa_target=50.0, t_final=1e-3)
+    gains = {"Kp": jnp.asarray([2.0]), "Kv": jnp.asarray([0.01])}
+    assert float(design.loss(gains)) > 0
+    grad = jax.grad(design.loss)(gains)
+    for key in ("Kp", "Kv"):
+        fd = _fd(design.loss, gains, key)
+        ad = float(grad[key][0] * gains[key][0])  # d/dlog
+        np.testing.assert_allclose(ad, fd, rtol=2e-4, atol=1e-9 * abs(float(design.loss(gains))))
+
+
+def test_stability_metrics_match_their_definitions(slide):
+    design = _design(slide, alpha=1.0, beta=3.0, t_final=0.0)
+    gains = {"Kp": jnp.asarray([2.0]), "Kv": jnp.asarray([0.01])}
+    m = design.metrics(gains)
+    lin = linearize(design.loop(gains))
+    np.testing.assert_allclose(m["abscissa"], spectral_abscissa(lin.A0, lin.A1, 0.05), rtol=1e-12)
+    # Pi = A0^T + A0 + A1^T A1 + I (the theorem's form), horizon = ln(beta/(alpha(1+tau)))/lambda
+    Pi = lin.A0.T + lin.A0 + lin.A1.T @ lin.A1 + np.eye(2)
+    lam = np.linalg.eigvalsh(np.asarray(Pi)).max()
+    np.testing.assert_allclose(m["theorem1_lambda_max"], lam, rtol=1e-10)
+    np.testing.assert_allclose(m["theorem1_horizon"], np.log(3 / 1.05) / lam, rtol=1e-10)
+    assert m["tracking"].shape == (1,) and not bool(m["failed"])
+    assert bool(m["stable"]) == (float(m["abscissa"]) < 0)
+
+
+@pytest.mark.parametrize(
+    "kwargs, match",
+    [
+        ({"weights": {"trackin": 1.0}}, "unknown loss terms"),
+        ({"weights": {"tracking": -1.0}}, "weights"),
+        ({"weights": {"tracking": 0.0}}, "at least one weight"),
+        ({"u_max": 0.0}, "u_max"),
+        ({"max_delay": 0.01}, "max_delay"),
+    ],
+)
+def test_bad_design_input_names_the_parameter(slide, kwargs, match):
+    with pytest.raises(ValueError, match=match):
+        _design(slide, **kwargs)
+    with pytest.raises(ValueError, match="tau"):
+        pd_design(slide, JointStep([0.0], [0.01]), -0.1, 1.0, 1e-3, 0.01)
