@@ -25,6 +25,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import optax
+from jax import Array
 
 from jaxdelay.io import atomic_open
 
@@ -193,3 +194,72 @@ def _load(path, log_params, opt_state):
         except Exception as e:  # a checkpoint of another problem (other shapes / optimiser)
             raise ValueError(f"checkpoint {path} does not match these params/optimiser: {e}") from e
     return lp, state, best, meta
+
+
+class ScanResult(eqx.Module):
+    """Outcome of :func:`minimize_scan` (arrays only, so it batches under ``vmap``).
+
+    Attributes:
+        params: best parameters found.  best_loss: their loss.
+        losses: ``(steps,)`` loss at each step.  skipped: steps the NaN guard skipped.
+    """
+
+    params: object
+    best_loss: Array
+    losses: Array
+    skipped: Array
+
+
+def minimize_scan(
+    loss: Callable,
+    params,
+    *,
+    steps: int,
+    learning_rate: float = 0.05,
+    clip_norm: float = 1.0,
+    optimizer: optax.GradientTransformation | None = None,
+) -> ScanResult:
+    """A fixed number of optax steps in one ``lax.scan``: pure, jittable and vmappable.
+
+    The same update as :func:`minimize` (log-parametrised positive params, clipped gradient, NaN
+    guard), without early stopping, checkpoints or printing, so that ``jax.vmap`` can run one
+    optimisation per problem (e.g. per delay) in a single compiled call.
+    """
+    if int(steps) < 1:
+        raise ValueError(f"steps must be >= 1; got {steps}")
+    if not clip_norm > 0:
+        raise ValueError(f"clip_norm must be > 0; got {clip_norm}")
+    opt = optax.chain(
+        optax.clip_by_global_norm(clip_norm),
+        optimizer if optimizer is not None else optax.adam(learning_rate),
+    )
+    lp0 = jax.tree_util.tree_map(lambda p: jnp.log(jnp.asarray(p, float)), params)
+
+    def log_loss(lp):
+        return loss(jax.tree_util.tree_map(jnp.exp, lp))
+
+    def body(carry, _):
+        lp, state, best_lp, best, skipped = carry
+        value, grad = jax.value_and_grad(log_loss)(lp)
+        finite = jnp.isfinite(value) & jnp.all(
+            jnp.stack([jnp.all(jnp.isfinite(g)) for g in jax.tree_util.tree_leaves(grad)])
+        )
+        grad = jax.tree_util.tree_map(lambda g: jnp.where(finite, g, 0.0), grad)
+        updates, new_state = opt.update(grad, state, lp)
+        new_lp = optax.apply_updates(lp, updates)
+        better = finite & (value < best)
+        pick = lambda cond, a, b: jax.tree_util.tree_map(  # noqa: E731
+            lambda x, y: jnp.where(cond, x, y), a, b
+        )
+        carry = (
+            pick(finite, new_lp, lp),
+            pick(finite, new_state, state),
+            pick(better, lp, best_lp),
+            jnp.where(better, value, best),
+            skipped + (~finite).astype(jnp.int32),
+        )
+        return carry, value
+
+    init = (lp0, opt.init(lp0), lp0, jnp.asarray(jnp.inf), jnp.asarray(0, jnp.int32))
+    (_, _, best_lp, best, skipped), losses = jax.lax.scan(body, init, None, length=int(steps))
+    return ScanResult(jax.tree_util.tree_map(jnp.exp, best_lp), best, losses, skipped)
