@@ -1,4 +1,4 @@
-"""The `jaxdelay` command line: `jaxdelay reproduce [--out DIR]`."""
+"""The `jaxdelay` command line: `reproduce`, `stability`, `optimize`, `sweep`, `compare`."""
 
 from __future__ import annotations
 
@@ -41,6 +41,80 @@ def _stability(args) -> int:
     for f in section.findings:
         print(f"  - {f}")
     return 0
+
+
+def _design_run(args) -> int:
+    from jaxdelay import runs
+    from jaxdelay.config import parse_override, resolve
+
+    overrides = [parse_override(o) for o in args.set]
+    for flag, section, key in _SHORTCUTS[args.command]:
+        value = getattr(args, flag)
+        if value is not None:
+            overrides.append((section, key, value))
+    config = resolve(args.config, overrides)
+    metrics = getattr(runs, f"run_{args.command}")(config, args.out)
+    print(f"wrote {args.out}/report.md, metrics.json, arrays.npz and figures/")
+    if args.command == "compare":
+        for ref, r in metrics["tracking_ratio_learned_over_formula"].items():
+            print(f"  {ref}: tracking error learned / eq. (19) = {r:.3g}")
+    return 0
+
+
+#: (argparse dest, config section, config key) of each command's shortcut flags
+_SHORTCUTS = {
+    "optimize": [("tau", "problem", "tau"), ("steps", "optimize", "steps")],
+    "compare": [("tau", "problem", "tau"), ("steps", "optimize", "steps")],
+    "sweep": [("tau", "problem", "tau"), ("num", "sweep", "num")],
+}
+
+_DESIGN_HELP = {
+    "optimize": (
+        "learn Kp, Kv by gradient descent through the delayed loop",
+        "Learn the delayed PD gains Kp, Kv (eq. 18) of the paper's robot at problem.tau by adam "
+        "through the simulated loop (loss: [objective] weights), starting from the eq. (19) "
+        "gains, and compare both gain sets on every metric. Resumes from DIR/optimizer.ckpt.",
+    ),
+    "sweep": (
+        "vmapped sweep over delays: tracking, spectral abscissa, Theorem 1, critical delay",
+        "Evaluate the eq. (19) gains (and sweep.learned's) at sweep.num delays in one jitted, "
+        "vmapped call sharded over all devices: tracking error, spectral abscissa, stability, "
+        "Theorem-1 horizon; critical delays; a (Kp, Kv) stability map; optionally gains "
+        "re-optimised at sweep.reoptimize delays in one vmapped optimisation.",
+    ),
+    "compare": (
+        "learned vs eq. (19) gains on trained and untrained references and over delays",
+        "Learn the gains at problem.tau on problem.reference, then compare them with the eq. "
+        "(19) gains on every metric (per joint), on each of compare.references, and over a "
+        "delay sweep with critical delays.",
+    ),
+}
+
+
+def _add_design_command(sub, name: str):
+    short, long = _DESIGN_HELP[name]
+    cmd = sub.add_parser(
+        name,
+        help=short,
+        description=long + " Configuration: defaults < --config FILE < --set / flags. Output: "
+        "DIR/config.toml (resolved), metrics.json, arrays.npz, figures/, report.md, stages/. A "
+        "rerun with the same configuration and DIR resumes.",
+    )
+    cmd.add_argument("--config", metavar="FILE", help="TOML configuration (see experiments/)")
+    cmd.add_argument("--out", required=True, metavar="DIR", help="output directory of this run")
+    cmd.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="SECTION.KEY=VALUE",
+        help="override one configuration key (repeatable), e.g. --set objective.effort=0.1",
+    )
+    cmd.add_argument("--tau", type=float, help="delay [s] (problem.tau)")
+    if name == "sweep":
+        cmd.add_argument("--num", type=int, help="number of delays (sweep.num)")
+    else:
+        cmd.add_argument("--steps", type=int, help="adam step budget (optimize.steps)")
+    cmd.set_defaults(func=_design_run)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -96,6 +170,8 @@ def build_parser() -> argparse.ArgumentParser:
         help="points of the tau chart, log-spaced in [1e-4, 300] s (default: 48)",
     )
     stab.set_defaults(func=_stability)
+    for name in ("optimize", "sweep", "compare"):
+        _add_design_command(sub, name)
     return parser
 
 

@@ -138,3 +138,46 @@ def gain_chart_plot(Kp, Kv, abscissa, title: str, path, xlabel="Kp", ylabel="Kv"
     ax.set_title(title, fontsize=10)
     fig.tight_layout()
     return _save(fig, path)
+
+
+def curves(
+    x, series: dict, xlabel: str, ylabel: str, title: str, path, logx=False, logy=False, vlines=None
+) -> Path:
+    """Several curves ``label -> (len(x),)`` against ``x``; ``vlines``: ``label -> x`` markers."""
+    fig, ax = plt.subplots(figsize=(7, 3.4))
+    for label, values in series.items():
+        ax.plot(np.asarray(x), np.asarray(values, dtype=float), lw=1.4, label=label)
+    for label, xv in (vlines or {}).items():
+        if np.isfinite(xv):
+            ax.axvline(xv, ls=":", color="k", lw=1)
+            ax.annotate(label, (xv, 0.95), xycoords=("data", "axes fraction"), fontsize=7)
+    if logx:
+        ax.set_xscale("log")
+    if logy:
+        ax.set_yscale("log")
+    ax.set_xlabel(xlabel)
+    ax.set_ylabel(ylabel)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    ax.set_title(title, fontsize=10)
+    fig.tight_layout()
+    return _save(fig, path)
+
+
+def grouped_bars(groups, series: dict, ylabel: str, title: str, path, logy=True) -> Path:
+    """Bars per group (e.g. per joint or per reference), one colour per ``series`` label."""
+    groups = list(groups)
+    fig, ax = plt.subplots(figsize=(max(6, 0.9 * len(groups) * len(series)), 3.4))
+    width = 0.8 / max(len(series), 1)
+    for k, (label, values) in enumerate(series.items()):
+        pos = np.arange(len(groups)) + (k - (len(series) - 1) / 2) * width
+        ax.bar(pos, np.asarray(values, dtype=float), width, label=label)
+    ax.set_xticks(np.arange(len(groups)), groups, fontsize=8)
+    if logy:
+        ax.set_yscale("log")
+    ax.set_ylabel(ylabel)
+    ax.grid(alpha=0.3, axis="y")
+    ax.legend(fontsize=8)
+    ax.set_title(title, fontsize=10)
+    fig.tight_layout()
+    return _save(fig, path)

@@ -92,6 +92,8 @@ class Report:
     title: str
     sections: list[Section] = dataclasses.field(default_factory=list)
     preamble: str = ""
+    #: start with the table of reproduced / differing rows per section
+    summary: bool = True
 
     def add(self, section: Section) -> None:
         if any(s.key == section.key for s in self.sections):
@@ -120,14 +122,15 @@ class Report:
         out = [f"# {self.title}", ""]
         if self.preamble:
             out += [self.preamble, ""]
-        out += ["| section | reproduced | differs | not printed |", "|---|---|---|---|"]
-        for s in self.sections:
-            c = s.counts()
-            out.append(
-                f"| [{s.title}](#{_anchor(s.title)}) | {c.get(REPRODUCED, 0)} | "
-                f"{c.get(DIFFERS, 0)} | {c.get(NOT_PRINTED, 0)} |"
-            )
-        out.append("")
+        if self.summary:
+            out += ["| section | reproduced | differs | not printed |", "|---|---|---|---|"]
+            for s in self.sections:
+                c = s.counts()
+                out.append(
+                    f"| [{s.title}](#{_anchor(s.title)}) | {c.get(REPRODUCED, 0)} | "
+                    f"{c.get(DIFFERS, 0)} | {c.get(NOT_PRINTED, 0)} |"
+                )
+            out.append("")
         for s in self.sections:
             out += [f"## {s.title}", ""]
             if s.text:

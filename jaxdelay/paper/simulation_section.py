@@ -21,12 +21,10 @@ from jaxdelay.closed_loop import simulate
 from jaxdelay.control import DelayedComputedTorque, DelayedPD, DelayedPID
 from jaxdelay.io import write_npz_atomic
 from jaxdelay.model.plant import Plant, join_state
+from jaxdelay.paper.references import AMPLITUDE
 from jaxdelay.plotting import joint_panels, norm_plot
 from jaxdelay.reference import JointSinusoid, JointStep, LoopPath, TabulatedReference
 from jaxdelay.report import Row, Section, Table
-
-#: joint amplitudes of the step and sinusoid references: 10 mm (P) and 0.1 rad (R)
-AMPLITUDE = (0.01, 0.01, 0.1, 0.01, 0.1)
 
 
 def controllers(plant: Plant, bandwidth: float = 5.0):

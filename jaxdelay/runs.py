@@ -1,0 +1,668 @@
+"""The runs behind ``jaxdelay optimize | sweep | compare``: one output directory per run.
+
+Each run directory holds
+
+* ``config.toml`` -- the resolved configuration (written first, after it has been checked);
+* ``stages/*.npz`` -- every finished piece of work (a sweep chunk, an evaluation, the learned
+  gains), written atomically; a rerun with the same configuration and directory loads them
+  instead of recomputing, and the optimiser resumes from ``optimizer.ckpt``;
+* ``metrics.json``, ``arrays.npz``, ``figures/*.png`` and ``report.md`` -- the results.
+
+A directory that holds a run with a *different* configuration is refused (nothing is written).
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from jaxdelay import plotting
+from jaxdelay.config import ConfigError, dumps
+from jaxdelay.control.gains import eq19_gains
+from jaxdelay.design import LOSS_TERMS, PDDesign, learn_pd_gains, pd_design
+from jaxdelay.io import write_json_atomic, write_npz_atomic, write_text_atomic
+from jaxdelay.model.presets import PAPER_Q0, paper_plant
+from jaxdelay.paper.references import AMPLITUDE, HORIZON, paper_reference
+from jaxdelay.report import Report, Section, Table
+from jaxdelay.sweep import critical_delays, delay_sweep, gain_map, reoptimize_per_delay
+
+__all__ = ["RunDir", "formula_gains", "run_compare", "run_optimize", "run_sweep"]
+
+PER_JOINT = ("tracking", "effort", "voltage")
+LOOP_WIDE = ("abscissa", "theorem1_lambda_max", "theorem1_margin", "theorem1_horizon")
+
+
+def _log(msg: str) -> None:
+    print(msg, file=sys.stderr, flush=True)
+
+
+class RunDir:
+    """An output directory bound to one resolved configuration (see the module docstring)."""
+
+    def __init__(self, path, command: str, config: dict):
+        self.path = Path(path)
+        text = f"# jaxdelay {command}\n" + dumps(config)
+        cfg = self.path / "config.toml"
+        if cfg.exists():
+            if cfg.read_text() != text:
+                raise ConfigError(
+                    f"output directory {str(self.path)!r} holds a run with another command or "
+                    "configuration; choose a new --out (or delete the directory)"
+                )
+            self.resumed = True
+        else:
+            if self.path.exists() and any(self.path.iterdir()):
+                raise ConfigError(
+                    f"output directory {str(self.path)!r} exists and is not a jaxdelay run "
+                    f"directory (no config.toml); choose a new --out"
+                )
+            write_text_atomic(cfg, text)
+            self.resumed = False
+
+    def stage(self, name: str, compute) -> dict:
+        """Arrays of the stage ``name``: loaded if done before, else computed and saved."""
+        f = self.path / "stages" / f"{name}.npz"
+        if f.exists():
+            with np.load(f) as data:
+                return {k: data[k] for k in data.files}
+        out = {k: np.asarray(v) for k, v in compute().items()}
+        write_npz_atomic(f, out)
+        return out
+
+    def finish(self, metrics: dict, arrays: dict, report: Report) -> None:
+        write_json_atomic(self.path / "metrics.json", metrics)
+        write_npz_atomic(self.path / "arrays.npz", arrays)
+        write_text_atomic(self.path / "report.md", report.to_markdown())
+
+
+# ---------------------------------------------------------------------------------------------
+# the problem of a configuration
+
+
+def _plant_and_q0(config):
+    if config["problem"]["preset"] != "paper":  # the schema allows only "paper"
+        raise ConfigError(f"problem.preset: unknown preset {config['problem']['preset']!r}")
+    return paper_plant(), jnp.asarray(PAPER_Q0)
+
+
+def formula_gains(plant, q0, omega0: float) -> dict:
+    """Eq. (19) gains at ``q0``: Kp of eq. (19), Kv of critical damping clipped at 0."""
+    Kp, Kv = eq19_gains(jnp.diag(plant.chain.inertia_matrix(q0)), plant.motors, omega0)
+    return {"Kp": jnp.asarray(Kp), "Kv": jnp.asarray(Kv)}
+
+
+def _design(config, plant, q0, reference: str, t1=None, dt=None, max_delay=None) -> PDDesign:
+    p, o = config["problem"], config["objective"]
+    return pd_design(
+        plant,
+        paper_reference(reference, plant, q0),
+        p["tau"],
+        p["t1"] if t1 is None else t1,
+        p["dt"] if dt is None else dt,
+        AMPLITUDE,
+        weights={t: o[t] for t in LOSS_TERMS},
+        u_scale=o["u_scale"],
+        u_max=o["u_max"],
+        alpha=o["alpha"],
+        beta=o["beta"],
+        t_final=o["t_final"],
+        abscissa_target=o["abscissa_target"],
+        N=o["N"],
+        max_delay=max_delay,
+    )
+
+
+def _learn(run: RunDir, config, design: PDDesign, formula: dict) -> dict:
+    """The optimisation stage: learned gains, loss history, wall time (resumable)."""
+    o = config["optimize"]
+    unit = design.plant.motors.back_emf_gain()
+    init = {"Kp": formula["Kp"], "Kv": o["kv_init"] * unit}
+
+    def compute():
+        _log(f"optimising Kp, Kv at tau = {float(design.tau)} s (adam, {o['steps']} steps max)")
+        t = time.perf_counter()
+        res = learn_pd_gains(
+            design,
+            init,
+            learning_rate=o["learning_rate"],
+            max_steps=o["steps"],
+            patience=o["patience"],
+            rtol=o["rtol"],
+            clip_norm=o["clip_norm"],
+            checkpoint=run.path / "optimizer.ckpt",
+        )
+        return {
+            "Kp": res.params["Kp"],
+            "Kv": res.params["Kv"],
+            "losses": res.losses,
+            "best_loss": res.best_loss,
+            "steps": res.steps,
+            "stopped": res.stopped,
+            "seconds": time.perf_counter() - t,
+        }
+
+    return run.stage("optimize", compute)
+
+
+def _gains(stage) -> dict:
+    return {"Kp": jnp.asarray(stage["Kp"]), "Kv": jnp.asarray(stage["Kv"])}
+
+
+def _stack(gain_sets: list[dict]) -> dict:
+    return {k: jnp.stack([g[k] for g in gain_sets]) for k in ("Kp", "Kv")}
+
+
+def _evaluate(design: PDDesign, gain_sets: list[dict], dt: float) -> dict:
+    """Every metric of each gain set (vmapped) and the joint trajectories."""
+
+    @jax.jit
+    def run(gs):
+        def one(g):
+            sim = design.simulate(g, dt)
+            return {**design.metrics(g, dt), "q": sim.q, "q_ref": sim.q_ref, "ts": sim.ts}
+
+        return jax.vmap(one)(gs)
+
+    return run(_stack(gain_sets))
+
+
+def _json_gains(g) -> dict:
+    return {k: np.asarray(v, float).tolist() for k, v in g.items()}
+
+
+def _per_joint_table(caption, names, metrics_by_set: dict, n: int) -> Table:
+    cols = ["metric", "gains", *[f"joint {i + 1}" for i in range(n)], "mean"]
+    rows = []
+    for m in names:
+        for s, values in metrics_by_set.items():
+            v = np.asarray(values[m], float)
+            rows.append([m, s, *[float(x) for x in v], float(v.mean())])
+    return Table(caption, cols, rows)
+
+
+# ---------------------------------------------------------------------------------------------
+# jaxdelay optimize
+
+
+def run_optimize(config: dict, out) -> dict:
+    """Learn Kp, Kv at ``problem.tau`` on ``problem.reference``; compare with eq. (19)."""
+    plant, q0 = _plant_and_q0(config)
+    p = config["problem"]
+    design = _design(config, plant, q0, p["reference"])
+    run = RunDir(out, "optimize", config)
+    formula = formula_gains(plant, q0, p["omega0"])
+    learned = _learn(run, config, design, formula)
+    ev = run.stage(
+        "evaluate",
+        lambda: _evaluate(design, [formula, _gains(learned)], p["eval_dt"]),
+    )
+    sets = {"eq. (19)": formula, "learned": _gains(learned)}
+    by_set = {s: {k: ev[k][i] for k in ev} for i, s in enumerate(sets)}
+    unit = np.asarray(plant.motors.back_emf_gain())
+    metrics = {
+        "tau": p["tau"],
+        "reference": p["reference"],
+        "gains": {s: _json_gains(g) for s, g in sets.items()},
+        "gains_over_NvCE": {
+            s: {k: (np.asarray(g[k]) / unit).tolist() for k in g} for s, g in sets.items()
+        },
+        "optimizer": {
+            "steps": int(learned["steps"]),
+            "stopped": str(learned["stopped"]),
+            "seconds": float(learned["seconds"]),
+            "initial_loss": float(learned["losses"][0]),
+            "best_loss": float(learned["best_loss"]),
+        },
+        "metrics": {
+            s: {k: np.asarray(v).tolist() for k, v in m.items() if k not in ("q", "q_ref", "ts")}
+            for s, m in by_set.items()
+        },
+    }
+    figs = [
+        plotting.curves(
+            np.arange(1, len(learned["losses"]) + 1),
+            {"loss": learned["losses"]},
+            "adam step",
+            "loss",
+            f"Training loss at tau = {p['tau']} s ({p['reference']})",
+            run.path / "figures" / "loss.png",
+            logy=True,
+        ),
+        plotting.joint_panels(
+            ev["ts"][0],
+            {s: ev["q"][i] for i, s in enumerate(sets)},
+            plant.chain.joint_types,
+            f"{p['reference']} response at tau = {p['tau']} s",
+            run.path / "figures" / "response.png",
+            reference=ev["q_ref"][0],
+        ),
+    ]
+    sec = Section("optimize", f"Learned vs eq. (19) gains at tau = {p['tau']} s")
+    opt = metrics["optimizer"]
+    sec.findings.append(
+        f"adam: loss {opt['initial_loss']:.4g} -> {opt['best_loss']:.4g} in {opt['steps']} steps "
+        f"({opt['stopped']}, {opt['seconds']:.1f} s)."
+    )
+    sec.tables.append(
+        Table(
+            "Gains in units of N_v C_E (Kp: rad/s, Kv: 1)",
+            ["gains", "gain", *[f"joint {i + 1}" for i in range(plant.n)]],
+            [
+                [s, k, *[float(x) for x in v]]
+                for s, g in metrics["gains_over_NvCE"].items()
+                for k, v in g.items()
+            ],
+        )
+    )
+    sec.tables.append(
+        _per_joint_table(
+            f"Per-joint metrics (evaluation step {p['eval_dt']} s)", PER_JOINT, by_set, plant.n
+        )
+    )
+    sec.tables.append(_loop_table(by_set))
+    sec.figures += [str(f.relative_to(run.path)) for f in figs]
+    report = Report("jaxdelay optimize", summary=False)
+    report.add(sec)
+    run.finish(
+        metrics,
+        {
+            "losses": learned["losses"],
+            **{f"{s}/{k}": v for s, m in by_set.items() for k, v in m.items()},
+        },
+        report,
+    )
+    return metrics
+
+
+def _loop_table(by_set: dict) -> Table:
+    return Table(
+        "Loop-wide stability of the linearised loop (spectral abscissa [1/s], Theorem 1)",
+        ["gains", *LOOP_WIDE],
+        [[s, *[float(m[k]) for k in LOOP_WIDE]] for s, m in by_set.items()],
+    )
+
+
+# ---------------------------------------------------------------------------------------------
+# jaxdelay sweep
+
+
+def _learned_from(path: str) -> dict:
+    f = Path(path) / "stages" / "optimize.npz"
+    if not f.is_file():
+        raise ConfigError(
+            f"sweep.learned: {path!r} is not a finished `jaxdelay optimize` run directory (no {f})"
+        )
+    with np.load(f) as d:
+        return {"Kp": jnp.asarray(d["Kp"]), "Kv": jnp.asarray(d["Kv"])}
+
+
+def _delay_grid(lo, hi, num) -> np.ndarray:
+    return np.linspace(lo, hi, num)
+
+
+def _chunked_sweep(run: RunDir, design, gains, taus, chunk: int, name: str, dt=None) -> dict:
+    parts = []
+    n_chunks = -(-len(taus) // chunk)
+    for c in range(n_chunks):
+        sl = taus[c * chunk : (c + 1) * chunk]
+
+        def compute(sl=sl, c=c):
+            t = time.perf_counter()
+            out = delay_sweep(design, gains, sl, dt=dt)
+            _log(
+                f"  sweep {name}: chunk {c + 1}/{n_chunks} ({len(sl)} delays, "
+                f"{time.perf_counter() - t:.1f} s)"
+            )
+            return out
+
+        parts.append(run.stage(f"sweep_{name}_{c:03d}", compute))
+    return {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
+
+
+def _slug(s: str) -> str:
+    return "".join(ch if ch.isalnum() else "_" for ch in s).strip("_")
+
+
+def _sweep_summary(taus, sw: dict, tau_c: float) -> dict:
+    stable = np.asarray(sw["stable"], bool)
+    first_unstable = taus[~stable][0] if (~stable).any() else np.inf
+    return {
+        "critical_delay": tau_c,
+        "first_unstable_grid_delay": float(first_unstable),
+        "tracking_mean_min": float(np.min(sw["tracking"].mean(axis=1))),
+        "tracking_mean_max": float(np.max(sw["tracking"].mean(axis=1))),
+        "abscissa_max": float(np.max(sw["abscissa"])),
+        "theorem1_horizon_max": float(np.max(sw["theorem1_horizon"])),
+        "failed_simulations": int(np.sum(sw["failed"])),
+    }
+
+
+def run_sweep(config: dict, out) -> dict:
+    """Delay sweep of the eq. (19) (and learned) gains, critical delays, (Kp, Kv) map and
+    per-delay re-optimisation."""
+    plant, q0 = _plant_and_q0(config)
+    p, s = config["problem"], config["sweep"]
+    sets = {"eq. (19)": formula_gains(plant, q0, p["omega0"])}
+    if s["learned"]:
+        sets["learned"] = _learned_from(s["learned"])
+    taus = _delay_grid(s["tau_min"], s["tau_max"], s["num"])
+    design = _design(
+        config,
+        plant,
+        q0,
+        p["reference"],
+        t1=s["t1"],
+        dt=s["dt"],
+        max_delay=max(float(taus.max()), p["tau"]),
+    )
+    run = RunDir(out, "sweep", config)
+    _log(
+        f"sweeping {len(taus)} delays in [{s['tau_min']}, {s['tau_max']}] s on "
+        f"{len(jax.devices())} device(s)"
+    )
+    sweeps = {
+        n: _chunked_sweep(run, design, g, taus, s["chunk"], _slug(n)) for n, g in sets.items()
+    }
+    tc = run.stage(
+        "critical_delays", lambda: {"tau_c": critical_delays(design, _stack(list(sets.values())))}
+    )["tau_c"]
+    gmap = run.stage(
+        "gain_map",
+        lambda: (lambda c: {"abscissa": c.abscissa})(
+            gain_map(design, s["map_kp"], s["map_kv"], p["tau"])
+        ),
+    )
+    metrics = {
+        "devices": len(jax.devices()),
+        "taus": [float(taus[0]), float(taus[-1]), len(taus)],
+        "gain_sets": {
+            n: {**_json_gains(g), **_sweep_summary(taus, sweeps[n], float(tc[i]))}
+            for i, (n, g) in enumerate(sets.items())
+        },
+        "gain_map": {
+            "tau": p["tau"],
+            "kp": s["map_kp"],
+            "kv": s["map_kv"],
+            "stable_points": int(np.sum(gmap["abscissa"] < 0)),
+            "points": int(gmap["abscissa"].size),
+        },
+    }
+    arrays = {
+        "tau": taus,
+        **{f"{n}/{k}": v for n, sw in sweeps.items() for k, v in sw.items()},
+        "gain_map/abscissa": gmap["abscissa"],
+    }
+    fig_dir = run.path / "figures"
+    vl = {f"tau_c {n}": float(tc[i]) for i, n in enumerate(sets)}
+    figs = [
+        plotting.curves(
+            taus,
+            {n: sw["tracking"].mean(axis=1) for n, sw in sweeps.items()},
+            "tau [s]",
+            "mean normalised ISE",
+            "Tracking error against the delay",
+            fig_dir / "tracking_vs_tau.png",
+            logy=True,
+            vlines=vl,
+        ),
+        plotting.curves(
+            taus,
+            {n: sw["abscissa"] for n, sw in sweeps.items()},
+            "tau [s]",
+            "spectral abscissa [1/s]",
+            "Exact stability against the delay",
+            fig_dir / "abscissa_vs_tau.png",
+            vlines=vl,
+        ),
+        plotting.curves(
+            taus,
+            {n: sw["theorem1_horizon"] for n, sw in sweeps.items()},
+            "tau [s]",
+            "Theorem 1 horizon [s]",
+            "Theorem 1 (eq. 23) horizon",
+            fig_dir / "theorem1_horizon_vs_tau.png",
+            logy=True,
+        ),
+        plotting.gain_chart_plot(
+            s["map_kp"],
+            s["map_kv"],
+            gmap["abscissa"],
+            f"Spectral abscissa over (Kp, Kv) at tau = {p['tau']} s",
+            fig_dir / "gain_map.png",
+            xlabel="Kp / (N_v C_E) [rad/s]",
+            ylabel="Kv / (N_v C_E)",
+        ),
+    ]
+    sec = Section("sweep", f"Delay sweep over {len(taus)} delays")
+    for n, m in metrics["gain_sets"].items():
+        sec.findings.append(
+            f"{n}: critical delay {m['critical_delay']:.4g} s (first unstable grid delay "
+            f"{m['first_unstable_grid_delay']:.4g} s); mean ISE {m['tracking_mean_min']:.4g} to "
+            f"{m['tracking_mean_max']:.4g}; Theorem 1 horizon at most "
+            f"{m['theorem1_horizon_max']:.3g} s; {m['failed_simulations']} failed simulations."
+        )
+    g = metrics["gain_map"]
+    sec.findings.append(
+        f"(Kp, Kv) map at tau = {g['tau']} s: {g['stable_points']} of "
+        f"{g['points']} grid points stable."
+    )
+    if s["reoptimize"]:
+        rt = _delay_grid(max(s["tau_min"], 1e-3), s["tau_max"], s["reoptimize"])
+        init = sets["eq. (19)"]
+        init = {
+            "Kp": init["Kp"],
+            "Kv": config["optimize"]["kv_init"] * plant.motors.back_emf_gain(),
+        }
+
+        def reopt():
+            t = time.perf_counter()
+            _log(f"  re-optimising the gains at {len(rt)} delays in one vmapped optimisation")
+            r = reoptimize_per_delay(
+                design,
+                init,
+                rt,
+                steps=s["reoptimize_steps"],
+                learning_rate=config["optimize"]["learning_rate"],
+                clip_norm=config["optimize"]["clip_norm"],
+            )
+            return {
+                "tau": rt,
+                "Kp": r.params["Kp"],
+                "Kv": r.params["Kv"],
+                "best_loss": r.best_loss,
+                "losses": r.losses,
+                "seconds": time.perf_counter() - t,
+            }
+
+        ro = run.stage("reoptimize", reopt)
+        unit = np.asarray(plant.motors.back_emf_gain())
+        arrays.update({f"reoptimize/{k}": v for k, v in ro.items()})
+        metrics["reoptimize"] = {
+            "tau": rt.tolist(),
+            "Kp_over_NvCE": (ro["Kp"] / unit).tolist(),
+            "best_loss": ro["best_loss"].tolist(),
+            "seconds": float(ro["seconds"]),
+        }
+        figs.append(
+            plotting.curves(
+                rt,
+                {f"joint {i + 1}": ro["Kp"][:, i] / unit[i] for i in range(plant.n)},
+                "tau [s]",
+                "learned Kp / (N_v C_E) [rad/s]",
+                "Gains re-optimised at each delay",
+                fig_dir / "reoptimized_kp.png",
+                logy=True,
+            )
+        )
+        sec.findings.append(
+            f"re-optimised at {len(rt)} delays ({s['reoptimize_steps']} adam steps each, "
+            f"{float(ro['seconds']):.1f} s in one call): Kp/(N_v C_E) of joint 1 from "
+            f"{ro['Kp'][0, 0] / unit[0]:.3g} at tau = {rt[0]:.3g} s to "
+            f"{ro['Kp'][-1, 0] / unit[0]:.3g} at {rt[-1]:.3g} s."
+        )
+    sec.figures += [str(f.relative_to(run.path)) for f in figs]
+    report = Report("jaxdelay sweep", summary=False)
+    report.add(sec)
+    run.finish(metrics, arrays, report)
+    return metrics
+
+
+# ---------------------------------------------------------------------------------------------
+# jaxdelay compare
+
+
+def run_compare(config: dict, out) -> dict:
+    """Learned (at ``problem.tau`` on ``problem.reference``) vs eq. (19) gains on every metric,
+    on every reference of ``compare.references``, and over a delay sweep."""
+    plant, q0 = _plant_and_q0(config)
+    p, c = config["problem"], config["compare"]
+    train = _design(config, plant, q0, p["reference"], max_delay=max(p["tau"], c["sweep_tau_max"]))
+    run = RunDir(out, "compare", config)
+    formula = formula_gains(plant, q0, p["omega0"])
+    learned = _learn(run, config, train, formula)
+    sets = {"eq. (19)": formula, "learned": _gains(learned)}
+    evals = {}
+    for ref in c["references"]:
+        design = _design(config, plant, q0, ref, t1=HORIZON[ref], dt=p["eval_dt"])
+
+        def compute(design=design, ref=ref):
+            t = time.perf_counter()
+            out = _evaluate(design, list(sets.values()), p["eval_dt"])
+            _log(
+                f"  evaluated {ref} ({HORIZON[ref]} s at dt = {p['eval_dt']} s, "
+                f"{time.perf_counter() - t:.1f} s)"
+            )
+            return out
+
+        evals[ref] = run.stage(f"evaluate_{_slug(ref)}", compute)
+    taus = _delay_grid(0.0, c["sweep_tau_max"], c["sweep_num"])
+    sweeps = {n: _chunked_sweep(run, train, g, taus, len(taus), _slug(n)) for n, g in sets.items()}
+    tc = run.stage(
+        "critical_delays", lambda: {"tau_c": critical_delays(train, _stack(list(sets.values())))}
+    )["tau_c"]
+
+    names = list(sets)
+    per_ref = {
+        ref: {s: {k: ev[k][i] for k in ev} for i, s in enumerate(names)}
+        for ref, ev in evals.items()
+    }
+    trained = p["reference"]
+    metrics = {
+        "tau": p["tau"],
+        "trained_on": trained,
+        "gains": {s: _json_gains(g) for s, g in sets.items()},
+        "optimizer": {
+            "steps": int(learned["steps"]),
+            "stopped": str(learned["stopped"]),
+            "seconds": float(learned["seconds"]),
+            "initial_loss": float(learned["losses"][0]),
+            "best_loss": float(learned["best_loss"]),
+        },
+        "references": {
+            ref: {
+                s: {k: np.asarray(m[k]).tolist() for k in (*PER_JOINT, *LOOP_WIDE, "failed")}
+                for s, m in d.items()
+            }
+            for ref, d in per_ref.items()
+        },
+        "critical_delay": {s: float(tc[i]) for i, s in enumerate(names)},
+        "delay_sweep": {
+            s: _sweep_summary(taus, sweeps[s], float(tc[i])) for i, s in enumerate(names)
+        },
+    }
+    ratio = {
+        ref: float(np.mean(d["learned"]["tracking"]) / np.mean(d["eq. (19)"]["tracking"]))
+        for ref, d in per_ref.items()
+    }
+    metrics["tracking_ratio_learned_over_formula"] = ratio
+
+    fig_dir = run.path / "figures"
+    figs = [
+        plotting.grouped_bars(
+            list(per_ref),
+            {s: [np.mean(per_ref[r][s]["tracking"]) for r in per_ref] for s in names},
+            "mean normalised ISE",
+            f"Tracking error per reference at tau = {p['tau']} s (trained on {trained})",
+            fig_dir / "tracking_per_reference.png",
+        )
+    ]
+    if trained in per_ref:
+        figs.append(
+            plotting.grouped_bars(
+                [f"joint {i + 1}" for i in range(plant.n)],
+                {s: per_ref[trained][s]["tracking"] for s in names},
+                "normalised ISE",
+                f"Per-joint tracking error on the training reference ({trained})",
+                fig_dir / "tracking_per_joint.png",
+            )
+        )
+    for ref, ev in evals.items():
+        figs.append(
+            plotting.joint_panels(
+                ev["ts"][0],
+                {s: ev["q"][i] for i, s in enumerate(names)},
+                plant.chain.joint_types,
+                f"{ref} at tau = {p['tau']} s",
+                fig_dir / f"response_{_slug(ref)}.png",
+                reference=ev["q_ref"][0],
+            )
+        )
+    figs.append(
+        plotting.curves(
+            taus,
+            {s: sweeps[s]["tracking"].mean(axis=1) for s in names},
+            "tau [s]",
+            "mean normalised ISE",
+            f"Robustness to the delay ({trained})",
+            fig_dir / "tracking_vs_tau.png",
+            logy=True,
+            vlines={f"tau_c {s}": float(tc[i]) for i, s in enumerate(names)},
+        )
+    )
+
+    sec = Section("compare", f"Learned vs eq. (19) gains at tau = {p['tau']} s")
+    opt = metrics["optimizer"]
+    sec.findings.append(
+        f"Training on '{trained}': loss {opt['initial_loss']:.4g} -> {opt['best_loss']:.4g} in "
+        f"{opt['steps']} adam steps ({opt['stopped']}, {opt['seconds']:.1f} s)."
+    )
+    better = [r for r, v in ratio.items() if v < 1]
+    sec.findings.append(
+        "Mean tracking error, learned / eq. (19): "
+        + ", ".join(f"{r} {v:.3g}" for r, v in ratio.items())
+        + f" -- the learned gains track better on {len(better)} of {len(ratio)} references."
+    )
+    absc = {s: float(per_ref[next(iter(per_ref))][s]["abscissa"]) for s in names}
+    sec.findings.append(
+        "Stability of the linearised loop: spectral abscissa "
+        + ", ".join(f"{s} {absc[s]:.3g} 1/s" for s in names)
+        + "; critical delay "
+        + ", ".join(f"{s} {metrics['critical_delay'][s]:.4g} s" for s in names)
+        + "."
+    )
+    for ref, d in per_ref.items():
+        sec.tables.append(
+            _per_joint_table(
+                f"{ref} ({'trained' if ref == trained else 'not trained on'}): per-joint metrics",
+                PER_JOINT,
+                d,
+                plant.n,
+            )
+        )
+    sec.tables.append(_loop_table(per_ref[next(iter(per_ref))]))
+    sec.figures += [str(f.relative_to(run.path)) for f in figs]
+    report = Report("jaxdelay compare", summary=False)
+    report.add(sec)
+    arrays = {
+        "tau": taus,
+        "losses": learned["losses"],
+        **{f"sweep/{s}/{k}": v for s, sw in sweeps.items() for k, v in sw.items()},
+        **{f"{ref}/{k}": v for ref, ev in evals.items() for k, v in ev.items()},
+    }
+    run.finish(metrics, arrays, report)
+    return metrics
