@@ -325,7 +325,8 @@ def _chunked_sweep(run: RunDir, design, gains, taus, chunk: int, name: str, dt=N
 
 
 def _slug(s: str) -> str:
-    return "".join(ch if ch.isalnum() else "_" for ch in s).strip("_")
+    """``"eq. (19)"`` -> ``"eq_19"``: a file-name-safe label."""
+    return "_".join("".join(ch if ch.isalnum() else " " for ch in s).split())
 
 
 def _sweep_summary(taus, sw: dict, tau_c: float) -> dict:
