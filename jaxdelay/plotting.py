@@ -143,12 +143,14 @@ def gain_chart_plot(Kp, Kv, abscissa, title: str, path, xlabel="Kp", ylabel="Kv"
 def curves(
     x, series: dict, xlabel: str, ylabel: str, title: str, path, logx=False, logy=False, vlines=None
 ) -> Path:
-    """Several curves ``label -> (len(x),)`` against ``x``; ``vlines``: ``label -> x`` markers."""
+    """Several curves ``label -> (len(x),)`` against ``x``; ``vlines``: ``label -> x`` markers
+    (drawn only inside the range of ``x``)."""
     fig, ax = plt.subplots(figsize=(7, 3.4))
+    lo, hi = float(np.min(x)), float(np.max(x))
     for label, values in series.items():
         ax.plot(np.asarray(x), np.asarray(values, dtype=float), lw=1.4, label=label)
     for label, xv in (vlines or {}).items():
-        if np.isfinite(xv):
+        if lo <= xv <= hi:
             ax.axvline(xv, ls=":", color="k", lw=1)
             ax.annotate(label, (xv, 0.95), xycoords=("data", "axes fraction"), fontsize=7)
     if logx:

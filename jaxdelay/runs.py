@@ -616,7 +616,10 @@ def run_compare(config: dict, out) -> dict:
     figs.append(
         plotting.curves(
             taus,
-            {s: sweeps[s]["tracking"].mean(axis=1) for s in names},
+            {
+                f"{s} (tau_c {tc[i]:.3g} s)": sweeps[s]["tracking"].mean(axis=1)
+                for i, s in enumerate(names)
+            },
             "tau [s]",
             "mean normalised ISE",
             f"Robustness to the delay ({trained})",
