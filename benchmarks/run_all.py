@@ -20,6 +20,7 @@ SCRIPTS = [
     "batch_delays",
     "delay_overhead",
     "gradient",
+    "design",
     "closed_loop_work_precision",
 ]
 NO_QUICK = {"plant_throughput"}  # has no --quick flag; its defaults are already short

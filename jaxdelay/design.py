@@ -107,11 +107,12 @@ class PDDesign(eqx.Module):
 
     def _tracking_metrics(self, gains, dt=None) -> dict:
         sim = self.simulate(gains, dt)
+        tracking = tracking_error(sim, self.scale)
         return {
-            "tracking": tracking_error(sim, self.scale),
+            "tracking": tracking,
             "effort": control_effort(sim, self.u_scale),
             "voltage": voltage_excess(sim, self.u_max) / self.u_max**2,
-            "failed": sim.result != 0,
+            "failed": (sim.result != 0) | ~jnp.all(jnp.isfinite(tracking)),
         }
 
     def _stability_metrics(self, gains) -> dict:
@@ -131,8 +132,9 @@ class PDDesign(eqx.Module):
 
         Returns a dict: ``tracking``, ``effort``, ``voltage`` ``(n,)`` per joint (the terms of
         the table in the module docstring before the mean over joints); ``failed`` (the
-        simulation did not finish); ``abscissa`` [1/s], ``stable``; ``theorem1_lambda_max``
-        [1/s], ``theorem1_margin``, ``theorem1_horizon`` [s] (Theorem 1 on the linearised loop).
+        simulation did not finish or its error is not finite); ``abscissa`` [1/s], ``stable``;
+        ``theorem1_lambda_max`` [1/s], ``theorem1_margin``, ``theorem1_horizon`` [s] (Theorem 1
+        on the linearised loop).
         """
         return {**self._tracking_metrics(gains, dt), **self._stability_metrics(gains)}
 

@@ -247,6 +247,7 @@ def run_optimize(config: dict, out) -> dict:
     sec.findings.append(
         f"adam: loss {opt['initial_loss']:.4g} -> {opt['best_loss']:.4g} in {opt['steps']} steps "
         f"({opt['stopped']}, {opt['seconds']:.1f} s)."
+        + _step_check(config, design, by_set, p["reference"])
     )
     sec.tables.append(
         Table(
@@ -277,6 +278,19 @@ def run_optimize(config: dict, out) -> dict:
         report,
     )
     return metrics
+
+
+def _step_check(config, design: PDDesign, by_set, reference: str) -> str:
+    """A sentence comparing the training loss (step ``dt``) with the evaluation (``eval_dt``)."""
+    o, p = config["objective"], config["problem"]
+    only_tracking = all(o[t] == 0 for t in LOSS_TERMS if t != "tracking")
+    if by_set is None or not only_tracking or HORIZON.get(reference) != design.t1:
+        return ""
+    ev = float(np.mean(by_set["learned"]["tracking"])) * o["tracking"]
+    return (
+        f" Re-evaluated at dt = {p['eval_dt']} s instead of {p['dt']} s, the learned gains' loss "
+        f"is {ev:.4g}."
+    )
 
 
 def _loop_table(by_set: dict) -> Table:
@@ -500,11 +514,19 @@ def run_sweep(config: dict, out) -> dict:
                 logy=True,
             )
         )
+        ok = np.isfinite(ro["best_loss"])
+        metrics["reoptimize"]["failed_delays"] = rt[~ok].tolist()
         sec.findings.append(
             f"re-optimised at {len(rt)} delays ({s['reoptimize_steps']} adam steps each, "
             f"{float(ro['seconds']):.1f} s in one call): Kp/(N_v C_E) of joint 1 from "
             f"{ro['Kp'][0, 0] / unit[0]:.3g} at tau = {rt[0]:.3g} s to "
             f"{ro['Kp'][-1, 0] / unit[0]:.3g} at {rt[-1]:.3g} s."
+            + (
+                f" The loss was never finite at tau = {rt[~ok].round(4).tolist()} s (simulation "
+                "unstable at this step; rerun with a smaller sweep.dt): gains left at the start."
+                if (~ok).any()
+                else ""
+            )
         )
     sec.figures += [str(f.relative_to(run.path)) for f in figs]
     report = Report("jaxdelay sweep", summary=False)
@@ -634,6 +656,7 @@ def run_compare(config: dict, out) -> dict:
     sec.findings.append(
         f"Training on '{trained}': loss {opt['initial_loss']:.4g} -> {opt['best_loss']:.4g} in "
         f"{opt['steps']} adam steps ({opt['stopped']}, {opt['seconds']:.1f} s)."
+        + _step_check(config, train, per_ref.get(trained), trained)
     )
     better = [r for r, v in ratio.items() if v < 1]
     sec.findings.append(
