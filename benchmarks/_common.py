@@ -96,8 +96,9 @@ def _jsonable(obj):
 
 def print_table(headers, rows, title=None):
     cells = [[_fmt(c) for c in r] for r in rows]
-    widths = [max(len(h), *(len(r[i]) for r in cells)) if cells else len(h)
-              for i, h in enumerate(headers)]
+    widths = [
+        max(len(h), *(len(r[i]) for r in cells)) if cells else len(h) for i, h in enumerate(headers)
+    ]
     if title:
         print(f"\n## {title}")
     print("  ".join(h.ljust(w) for h, w in zip(headers, widths, strict=True)))

@@ -43,8 +43,9 @@ def main(argv=None):
     t1, samples, max_delay = c.LIN_T1, c.LIN_SAMPLES, 1.0
     taus = np.linspace(0.2, 1.0, args.batch)
     check = np.arange(0, args.batch, stride)
-    refs = np.stack([c.scipy_method_of_steps(a0, a1, x0, taus[i], t1, samples, 1e-12, 1e-14)[0]
-                     for i in check])
+    refs = np.stack(
+        [c.scipy_method_of_steps(a0, a1, x0, taus[i], t1, samples, 1e-12, 1e-14)[0] for i in check]
+    )
     A0, A1 = jnp.asarray(a0), jnp.asarray(a1)
 
     def vf(t, x, xd, args):
@@ -66,8 +67,11 @@ def main(argv=None):
 
         @jax.jit
         def batch(taus_, dt=dt, idx=idx):
-            return jax.vmap(lambda tau: jd.solve_dde(vf, jnp.asarray(x0), tau, t1, dt,
-                                                     max_delay=max_delay).xs[idx])(taus_)
+            return jax.vmap(
+                lambda tau: jd.solve_dde(vf, jnp.asarray(x0), tau, t1, dt, max_delay=max_delay).xs[
+                    idx
+                ]
+            )(taus_)
 
         taus_j = jnp.asarray(taus)
         start = time.perf_counter()
@@ -77,30 +81,74 @@ def main(argv=None):
         err_jd = float(np.max(np.abs(out[check] - refs)))
         chosen = next((r for r in rtols if jit_err(r) <= err_jd), None)
         if chosen is None:
-            rows.append(dict(dt=dt, jaxdelay_error=err_jd, jaxdelay_seconds=t_jd,
-                             note="no jitcdde rtol down to 1e-11 reaches this error"))
+            rows.append(
+                dict(
+                    dt=dt,
+                    jaxdelay_error=err_jd,
+                    jaxdelay_seconds=t_jd,
+                    note="no jitcdde rtol down to 1e-11 reaches this error",
+                )
+            )
             continue
-        t_jit = c.best_time(lambda r=chosen: [jit_run(x0, tau, samples, r) for tau in taus],
-                            max(1, repeats // 2))
-        rows.append(dict(dt=dt, jaxdelay_error=err_jd, jaxdelay_seconds=t_jd,
-                         jaxdelay_compile_seconds=compile_s - t_jd, jitcdde_rtol=chosen,
-                         jitcdde_error=jit_err(chosen), jitcdde_loop_seconds=t_jit,
-                         jitcdde_compile_seconds=jit_compile, speedup=t_jit / t_jd))
+        t_jit = c.best_time(
+            lambda r=chosen: [jit_run(x0, tau, samples, r) for tau in taus], max(1, repeats // 2)
+        )
+        rows.append(
+            dict(
+                dt=dt,
+                jaxdelay_error=err_jd,
+                jaxdelay_seconds=t_jd,
+                jaxdelay_compile_seconds=compile_s - t_jd,
+                jitcdde_rtol=chosen,
+                jitcdde_error=jit_err(chosen),
+                jitcdde_loop_seconds=t_jit,
+                jitcdde_compile_seconds=jit_compile,
+                speedup=t_jit / t_jd,
+            )
+        )
 
     c.print_table(
-        ["dt", "jaxdelay err", "jaxdelay batch [ms]", "jitcdde rtol", "jitcdde err",
-         "jitcdde loop [ms]", "speedup (goal >= 10)"],
-        [[r["dt"], r["jaxdelay_error"], r["jaxdelay_seconds"] * 1e3, r.get("jitcdde_rtol", "-"),
-          r.get("jitcdde_error", "-"), r.get("jitcdde_loop_seconds", float("nan")) * 1e3,
-          r.get("speedup", float("nan"))] for r in rows],
-        title=f"{args.batch} delays in [0.2, 1], 10-state linear DDE, T = 20")
+        [
+            "dt",
+            "jaxdelay err",
+            "jaxdelay batch [ms]",
+            "jitcdde rtol",
+            "jitcdde err",
+            "jitcdde loop [ms]",
+            "speedup (goal >= 10)",
+        ],
+        [
+            [
+                r["dt"],
+                r["jaxdelay_error"],
+                r["jaxdelay_seconds"] * 1e3,
+                r.get("jitcdde_rtol", "-"),
+                r.get("jitcdde_error", "-"),
+                r.get("jitcdde_loop_seconds", float("nan")) * 1e3,
+                r.get("speedup", float("nan")),
+            ]
+            for r in rows
+        ],
+        title=f"{args.batch} delays in [0.2, 1], 10-state linear DDE, T = 20",
+    )
     speedups = [r["speedup"] for r in rows if "speedup" in r]
-    path = c.write_json("batch_delays", dict(
-        quick=args.quick, batch=args.batch, taus="linspace(0.2, 1.0, batch)",
-        error_checked_on=[float(taus[i]) for i in check],
-        reference="scipy DOP853 method of steps, rtol 1e-12, atol 1e-14, per checked delay",
-        rows=rows, goal=dict(goal="speedup >= 10", min_speedup=min(speedups) if speedups else None,
-                             reached=bool(speedups) and min(speedups) >= 10.0)), args.out)
+    path = c.write_json(
+        "batch_delays",
+        dict(
+            quick=args.quick,
+            batch=args.batch,
+            taus="linspace(0.2, 1.0, batch)",
+            error_checked_on=[float(taus[i]) for i in check],
+            reference="scipy DOP853 method of steps, rtol 1e-12, atol 1e-14, per checked delay",
+            rows=rows,
+            goal=dict(
+                goal="speedup >= 10",
+                min_speedup=min(speedups) if speedups else None,
+                reached=bool(speedups) and min(speedups) >= 10.0,
+            ),
+        ),
+        args.out,
+    )
     print(f"wrote {path}")
 
 

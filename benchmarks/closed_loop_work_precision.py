@@ -39,15 +39,24 @@ def radau_method_of_steps(f, jac, y0, tau, t1, samples, rtol, atol):
     for m in range(round(t1 / tau)):
         ta, tb = m * tau, (m + 1) * tau
         if prev is None:
+
             def delayed(s):
                 return np.asarray(y0)
         else:
+
             def delayed(s, prev=prev):
                 return prev(s - tau)
 
-        sol = solve_ivp(lambda s, yy, d=delayed: np.asarray(f(s, yy, d(s))), (ta, tb), y,
-                        method="Radau", rtol=rtol, atol=atol, dense_output=True,
-                        jac=lambda s, yy, d=delayed: np.asarray(jac(s, yy, d(s))))
+        sol = solve_ivp(
+            lambda s, yy, d=delayed: np.asarray(f(s, yy, d(s))),
+            (ta, tb),
+            y,
+            method="Radau",
+            rtol=rtol,
+            atol=atol,
+            dense_output=True,
+            jac=lambda s, yy, d=delayed: np.asarray(jac(s, yy, d(s))),
+        )
         nfev += sol.nfev
         sel = (samples >= ta - 1e-12) & (samples <= tb + 1e-12)
         out[sel] = sol.sol(samples[sel]).T
@@ -60,16 +69,19 @@ def jitcdde_linearised(a0, a1, dy0, t_end, rtol, wall_cap):
     from jitcdde import jitcdde, t, y
 
     n = a0.shape[0]
-    f = [sum(float(a0[i, j]) * y(j) for j in range(n) if a0[i, j] != 0.0)
-         + sum(float(a1[i, j]) * y(j, t - TAU) for j in range(n) if a1[i, j] != 0.0)
-         for i in range(n)]
+    f = [
+        sum(float(a0[i, j]) * y(j) for j in range(n) if a0[i, j] != 0.0)
+        + sum(float(a1[i, j]) * y(j, t - TAU) for j in range(n) if a1[i, j] != 0.0)
+        for i in range(n)
+    ]
     start = time.perf_counter()
     dde = jitcdde(f, verbose=False)
     dde.compile_C(simplify=False, do_cse=False, verbose=False)
     compile_s = time.perf_counter() - start
     dde.constant_past(np.asarray(dy0, float), time=0.0)
-    dde.set_integration_parameters(rtol=rtol, atol=rtol * 1e-3, first_step=1e-9,
-                                   min_step=1e-14, max_step=TAU)
+    dde.set_integration_parameters(
+        rtol=rtol, atol=rtol * 1e-3, first_step=1e-9, min_step=1e-14, max_step=TAU
+    )
     dde.adjust_diff()
     start = time.perf_counter()
     reached, state = 0.0, None
@@ -79,9 +91,13 @@ def jitcdde_linearised(a0, a1, dy0, t_end, rtol, wall_cap):
         if time.perf_counter() - start > wall_cap:
             break
     wall = time.perf_counter() - start
-    return dict(compile_seconds=compile_s, reached_time=reached, seconds=wall,
-                finite=bool(np.all(np.isfinite(state))),
-                seconds_per_simulated_second=wall / reached if reached else float("nan"))
+    return dict(
+        compile_seconds=compile_s,
+        reached_time=reached,
+        seconds=wall,
+        finite=bool(np.all(np.isfinite(state))),
+        seconds_per_simulated_second=wall / reached if reached else float("nan"),
+    )
 
 
 def main(argv=None):
@@ -105,6 +121,7 @@ def main(argv=None):
     rows = []
 
     for method, dt in [("ros2", d) for d in dts] + [("rk4", 1e-3)]:
+
         def run(dt=dt, method=method):
             sol = jd.solve_dde(loop, y0, TAU, t1, dt, method=method)
             return c.block(sol)
@@ -116,18 +133,31 @@ def main(argv=None):
         idx = np.rint(samples / sol.dt).astype(int)
         xs = np.asarray(sol.xs)
         err = float(np.max(np.abs(xs[idx][:, 0:10:2] - ref_q)))
-        rows.append(dict(tool=f"jaxdelay {method}", setting=f"dt={dt:g}",
-                         error=err if np.isfinite(err) else float("inf"), seconds=best,
-                         compile_seconds=max(first - best, 0.0),
-                         result=jd.solver.RESULTS.describe(int(sol.result)),
-                         divergence_time=float(sol.divergence_time)))
+        rows.append(
+            dict(
+                tool=f"jaxdelay {method}",
+                setting=f"dt={dt:g}",
+                error=err if np.isfinite(err) else float("inf"),
+                seconds=best,
+                compile_seconds=max(first - best, 0.0),
+                result=jd.solver.RESULTS.describe(int(sol.result)),
+                divergence_time=float(sol.divergence_time),
+            )
+        )
 
     for rtol in [1e-4, 1e-6]:
         start = time.perf_counter()
         out, nfev = radau_method_of_steps(f, jac, y0, TAU, t1, samples, rtol, rtol * 1e-3)
-        rows.append(dict(tool="scipy Radau (method of steps)", setting=f"rtol={rtol:g}",
-                         error=float(np.max(np.abs(out[:, 0:10:2] - ref_q))),
-                         seconds=time.perf_counter() - start, nfev=nfev, result="successful"))
+        rows.append(
+            dict(
+                tool="scipy Radau (method of steps)",
+                setting=f"rtol={rtol:g}",
+                error=float(np.max(np.abs(out[:, 0:10:2] - ref_q))),
+                seconds=time.perf_counter() - start,
+                nfev=nfev,
+                result="successful",
+            )
+        )
 
     # ddeint: short horizon, JAX vector field called per evaluation
     try:
@@ -140,13 +170,26 @@ def main(argv=None):
         with np.errstate(all="ignore"):
             out = ddeint(lambda Y, s: np.asarray(f(s, Y(s), Y(s - TAU))), lambda s: y0n, tt)
         wall = time.perf_counter() - start
-        rows.append(dict(tool="ddeint", setting=f"grid dt=1e-3, only {horizon} s",
-                         error=float("nan"), seconds=wall,
-                         result="finite" if np.all(np.isfinite(out)) else "non-finite",
-                         seconds_per_simulated_second=wall / horizon))
+        rows.append(
+            dict(
+                tool="ddeint",
+                setting=f"grid dt=1e-3, only {horizon} s",
+                error=float("nan"),
+                seconds=wall,
+                result="finite" if np.all(np.isfinite(out)) else "non-finite",
+                seconds_per_simulated_second=wall / horizon,
+            )
+        )
     except Exception as err:  # pragma: no cover
-        rows.append(dict(tool="ddeint", setting="failed", error=float("nan"),
-                         seconds=float("nan"), result=f"{type(err).__name__}: {err}"))
+        rows.append(
+            dict(
+                tool="ddeint",
+                setting="failed",
+                error=float("nan"),
+                seconds=float("nan"),
+                result=f"{type(err).__name__}: {err}",
+            )
+        )
 
     # jitcdde: the linearised loop (cannot take the JAX plant symbolically)
     try:
@@ -155,30 +198,59 @@ def main(argv=None):
         a1 = np.asarray(jac_d(0.0, y0, y0))
         dy0 = np.zeros(len(y0))
         dy0[0:10:2] = -np.asarray(p.AMPLITUDE)  # the step's initial error
-        info = jitcdde_linearised(a0, a1, dy0, t_end=0.2 if not args.quick else 0.05,
-                                  rtol=1e-6, wall_cap=20.0 if not args.quick else 5.0)
-        rows.append(dict(tool="jitcdde (linearised loop)", setting="rtol=1e-6",
-                         error=float("nan"),
-                         result=f"reached t = {info['reached_time']:.3g} s, "
-                                f"finite={info['finite']}", **info))
+        info = jitcdde_linearised(
+            a0,
+            a1,
+            dy0,
+            t_end=0.2 if not args.quick else 0.05,
+            rtol=1e-6,
+            wall_cap=20.0 if not args.quick else 5.0,
+        )
+        rows.append(
+            dict(
+                tool="jitcdde (linearised loop)",
+                setting="rtol=1e-6",
+                error=float("nan"),
+                result=f"reached t = {info['reached_time']:.3g} s, finite={info['finite']}",
+                **info,
+            )
+        )
     except Exception as err:  # pragma: no cover
-        rows.append(dict(tool="jitcdde (linearised loop)", setting="failed", error=float("nan"),
-                         seconds=float("nan"), result=f"{type(err).__name__}: {err}"))
+        rows.append(
+            dict(
+                tool="jitcdde (linearised loop)",
+                setting="failed",
+                error=float("nan"),
+                seconds=float("nan"),
+                result=f"{type(err).__name__}: {err}",
+            )
+        )
 
-    c.print_table(["tool", "setting", "max |q err|", "time [s]", "result"],
-                  [[r["tool"], r["setting"], r["error"], r["seconds"], r.get("result", "")]
-                   for r in rows],
-                  title=f"paper PID loop, tau = {TAU} s, T = {t1} s (reference: Radau MoS "
-                        f"rtol {REF_RTOL:g}, {ref_seconds:.0f} s)")
+    c.print_table(
+        ["tool", "setting", "max |q err|", "time [s]", "result"],
+        [[r["tool"], r["setting"], r["error"], r["seconds"], r.get("result", "")] for r in rows],
+        title=f"paper PID loop, tau = {TAU} s, T = {t1} s (reference: Radau MoS "
+        f"rtol {REF_RTOL:g}, {ref_seconds:.0f} s)",
+    )
     for r in rows:
         if "seconds_per_simulated_second" in r:
-            print(f"{r['tool']}: {r['seconds_per_simulated_second']:.3g} s wall per simulated s"
-                  f" -> about {r['seconds_per_simulated_second'] * 20:.3g} s for 20 s")
-    path = c.write_json("closed_loop_work_precision", dict(
-        quick=args.quick, t1=t1, tau=TAU,
-        reference=f"scipy Radau method of steps, rtol {REF_RTOL:g}, "
-                  f"atol {REF_RTOL * 1e-3:g} ({ref_nfev} f evals)",
-        reference_seconds=ref_seconds, rows=rows), args.out)
+            print(
+                f"{r['tool']}: {r['seconds_per_simulated_second']:.3g} s wall per simulated s"
+                f" -> about {r['seconds_per_simulated_second'] * 20:.3g} s for 20 s"
+            )
+    path = c.write_json(
+        "closed_loop_work_precision",
+        dict(
+            quick=args.quick,
+            t1=t1,
+            tau=TAU,
+            reference=f"scipy Radau method of steps, rtol {REF_RTOL:g}, "
+            f"atol {REF_RTOL * 1e-3:g} ({ref_nfev} f evals)",
+            reference_seconds=ref_seconds,
+            rows=rows,
+        ),
+        args.out,
+    )
     print(f"wrote {path}")
 
 

@@ -72,26 +72,67 @@ def main(argv=None):
         for points in buffers:
             max_delay = points * h
             taus = jnp.asarray(np.linspace(0.5, 1.0, batch) * max_delay)
-            dde = jax.jit(jax.vmap(lambda x0, tau, md=max_delay: jd.solve_dde(
-                vf, x0, tau, t1, h, method="rk4", max_delay=md).xs))
+            dde = jax.jit(
+                jax.vmap(
+                    lambda x0, tau, md=max_delay: (
+                        jd.solve_dde(vf, x0, tau, t1, h, method="rk4", max_delay=md).xs
+                    )
+                )
+            )
             c.block(dde(x0s, taus))
-            t_dde = c.best_time(lambda dde=dde, x0s=x0s, taus=taus: c.block(dde(x0s, taus)),
-                                repeats)
-            rows.append(dict(batch=batch, buffer_points=points + 3, max_delay=max_delay,
-                             steps=n_steps, ode_seconds=t_ode, dde_seconds=t_dde,
-                             ratio=t_dde / t_ode,
-                             dde_us_per_step_per_traj=t_dde / n_steps / batch * 1e6))
+            t_dde = c.best_time(
+                lambda dde=dde, x0s=x0s, taus=taus: c.block(dde(x0s, taus)), repeats
+            )
+            rows.append(
+                dict(
+                    batch=batch,
+                    buffer_points=points + 3,
+                    max_delay=max_delay,
+                    steps=n_steps,
+                    ode_seconds=t_ode,
+                    dde_seconds=t_dde,
+                    ratio=t_dde / t_ode,
+                    dde_us_per_step_per_traj=t_dde / n_steps / batch * 1e6,
+                )
+            )
 
-    c.print_table(["batch", "buffer M", "ODE scan [ms]", "DDE [ms]", "DDE/ODE (goal <= 1.25)",
-                   "DDE us/step/traj"],
-                  [[r["batch"], r["buffer_points"], r["ode_seconds"] * 1e3,
-                    r["dde_seconds"] * 1e3, r["ratio"], r["dde_us_per_step_per_traj"]]
-                   for r in rows], title=f"RK4, n = 10, {n_steps} steps")
+    c.print_table(
+        [
+            "batch",
+            "buffer M",
+            "ODE scan [ms]",
+            "DDE [ms]",
+            "DDE/ODE (goal <= 1.25)",
+            "DDE us/step/traj",
+        ],
+        [
+            [
+                r["batch"],
+                r["buffer_points"],
+                r["ode_seconds"] * 1e3,
+                r["dde_seconds"] * 1e3,
+                r["ratio"],
+                r["dde_us_per_step_per_traj"],
+            ]
+            for r in rows
+        ],
+        title=f"RK4, n = 10, {n_steps} steps",
+    )
     ratios = [r["ratio"] for r in rows]
-    path = c.write_json("delay_overhead", dict(
-        quick=args.quick, rows=rows,
-        goal=dict(goal="DDE / ODE <= 1.25", worst_ratio=max(ratios), best_ratio=min(ratios),
-                  reached=max(ratios) <= 1.25)), args.out)
+    path = c.write_json(
+        "delay_overhead",
+        dict(
+            quick=args.quick,
+            rows=rows,
+            goal=dict(
+                goal="DDE / ODE <= 1.25",
+                worst_ratio=max(ratios),
+                best_ratio=min(ratios),
+                reached=max(ratios) <= 1.25,
+            ),
+        ),
+        args.out,
+    )
     print(f"wrote {path}")
 
 

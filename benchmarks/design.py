@@ -27,9 +27,8 @@ import jax.numpy as jnp
 import numpy as np
 
 import jaxdelay as jd
-from jaxdelay.design import learn_pd_gains, pd_design, with_max_delay
+from jaxdelay.design import formula_gains, learn_pd_gains, pd_design, with_max_delay
 from jaxdelay.paper.references import AMPLITUDE, paper_reference
-from jaxdelay.runs import formula_gains
 from jaxdelay.sweep import delay_sweep
 
 

@@ -35,11 +35,13 @@ import jaxdelay as jd
 def _mem(compiled):
     try:
         m = compiled.memory_analysis()
-        return dict(temp_bytes=int(m.temp_size_in_bytes),
-                    argument_bytes=int(m.argument_size_in_bytes),
-                    output_bytes=int(m.output_size_in_bytes),
-                    total_mib=(m.temp_size_in_bytes + m.argument_size_in_bytes
-                               + m.output_size_in_bytes) / 2**20)
+        return dict(
+            temp_bytes=int(m.temp_size_in_bytes),
+            argument_bytes=int(m.argument_size_in_bytes),
+            output_bytes=int(m.output_size_in_bytes),
+            total_mib=(m.temp_size_in_bytes + m.argument_size_in_bytes + m.output_size_in_bytes)
+            / 2**20,
+        )
     except Exception as err:  # pragma: no cover
         return dict(error=f"{type(err).__name__}: {err}")
 
@@ -57,9 +59,10 @@ def linear_loss(t1, dt, checkpoint_every=None):
         return A0 @ x + g * (A1 @ xd)
 
     def loss(tau, g):
-        sol = jd.solve_dde(vf, x0, tau, t1, dt, args=g, max_delay=1.0,
-                           checkpoint_every=checkpoint_every)
-        return jnp.sum(sol.xs ** 2) * sol.dt
+        sol = jd.solve_dde(
+            vf, x0, tau, t1, dt, args=g, max_delay=1.0, checkpoint_every=checkpoint_every
+        )
+        return jnp.sum(sol.xs**2) * sol.dt
 
     return loss
 
@@ -86,10 +89,17 @@ def compare(name, loss, tau, g, repeats):
     t_f = c.best_time(lambda: c.block(fwd(*args)), repeats)
     t_g = c.best_time(lambda: c.block(grad(*args)), repeats)
     mem_g = _mem(grad.lower(*args).compile())
-    return dict(case=name, forward_seconds=t_f, grad_seconds=t_g, ratio=t_g / t_f,
-                forward_compile_seconds=max(fwd_compile - t_f, 0.0),
-                grad_compile_seconds=max(grad_compile - t_g, 0.0),
-                dloss_dtau=float(dtau), dloss_dgain=float(dg), grad_memory=mem_g)
+    return dict(
+        case=name,
+        forward_seconds=t_f,
+        grad_seconds=t_g,
+        ratio=t_g / t_f,
+        forward_compile_seconds=max(fwd_compile - t_f, 0.0),
+        grad_compile_seconds=max(grad_compile - t_g, 0.0),
+        dloss_dtau=float(dtau),
+        dloss_dgain=float(dg),
+        grad_memory=mem_g,
+    )
 
 
 def main(argv=None):
@@ -102,14 +112,26 @@ def main(argv=None):
 
     rows = [compare("linear DDE, RK4, 2000 steps", linear_loss(20.0, 0.01), 1.0, 1.0, repeats)]
     loop_t1, loop_dt = (2.0, 2e-3) if args.quick else (5.0, 1e-3)
-    rows.append(compare(f"paper PID loop, ROS2, {round(loop_t1 / loop_dt)} steps",
-                        loop_loss(loop_t1, loop_dt), 0.2, 1.0, min(repeats, 2)))
+    rows.append(
+        compare(
+            f"paper PID loop, ROS2, {round(loop_t1 / loop_dt)} steps",
+            loop_loss(loop_t1, loop_dt),
+            0.2,
+            1.0,
+            min(repeats, 2),
+        )
+    )
 
     # 1e6 steps (1e5 in --quick): run it, and measure memory
     big_t1 = 1e3 if args.quick else 1e4
     rss0 = _maxrss_mib()
-    big = compare(f"linear DDE, RK4, {round(big_t1 / 0.01)} steps (T = {big_t1:g}, dt = 0.01)",
-                  linear_loss(big_t1, 0.01), 1.0, 1.0, 1)
+    big = compare(
+        f"linear DDE, RK4, {round(big_t1 / 0.01)} steps (T = {big_t1:g}, dt = 0.01)",
+        linear_loss(big_t1, 0.01),
+        1.0,
+        1.0,
+        1,
+    )
     big["maxrss_growth_mib"] = _maxrss_mib() - rss0
     rows.append(big)
 
@@ -120,25 +142,59 @@ def main(argv=None):
         args_ = (jnp.asarray(1.0), jnp.asarray(1.0))
         start = time.perf_counter()
         compiled = jax.jit(jax.grad(loss, argnums=(0, 1))).lower(*args_).compile()
-        mem_rows.append(dict(case="linear DDE, 1e6 steps, dt = 2e-5, tau = 1 (M = 50003)",
-                             checkpoint_every=every or "default (1000)",
-                             compile_seconds=time.perf_counter() - start,
-                             grad_memory=_mem(compiled)))
+        mem_rows.append(
+            dict(
+                case="linear DDE, 1e6 steps, dt = 2e-5, tau = 1 (M = 50003)",
+                checkpoint_every=every or "default (1000)",
+                compile_seconds=time.perf_counter() - start,
+                grad_memory=_mem(compiled),
+            )
+        )
 
-    c.print_table(["case", "forward [ms]", "grad [ms]", "grad/forward (goal <= 4)",
-                   "grad compile [s]", "grad peak (XLA) [MiB]"],
-                  [[r["case"], r["forward_seconds"] * 1e3, r["grad_seconds"] * 1e3, r["ratio"],
-                    r["grad_compile_seconds"], r["grad_memory"].get("total_mib", "n/a")]
-                   for r in rows], title="reverse-mode gradient w.r.t. (tau, gain)")
+    c.print_table(
+        [
+            "case",
+            "forward [ms]",
+            "grad [ms]",
+            "grad/forward (goal <= 4)",
+            "grad compile [s]",
+            "grad peak (XLA) [MiB]",
+        ],
+        [
+            [
+                r["case"],
+                r["forward_seconds"] * 1e3,
+                r["grad_seconds"] * 1e3,
+                r["ratio"],
+                r["grad_compile_seconds"],
+                r["grad_memory"].get("total_mib", "n/a"),
+            ]
+            for r in rows
+        ],
+        title="reverse-mode gradient w.r.t. (tau, gain)",
+    )
     print(f"ru_maxrss growth during the long run: {big['maxrss_growth_mib']:.0f} MiB")
-    c.print_table(["case", "checkpoint_every", "grad peak (XLA) [MiB]"],
-                  [[r["case"], r["checkpoint_every"], r["grad_memory"].get("total_mib", "n/a")]
-                   for r in mem_rows], title="compiled memory of a 1e6-step gradient (not run)")
+    c.print_table(
+        ["case", "checkpoint_every", "grad peak (XLA) [MiB]"],
+        [
+            [r["case"], r["checkpoint_every"], r["grad_memory"].get("total_mib", "n/a")]
+            for r in mem_rows
+        ],
+        title="compiled memory of a 1e6-step gradient (not run)",
+    )
     ratios = [r["ratio"] for r in rows]
-    path = c.write_json("gradient", dict(
-        quick=args.quick, rows=rows, memory_only=mem_rows,
-        goal=dict(goal="grad / forward <= 4", worst_ratio=max(ratios),
-                  reached=max(ratios) <= 4.0)), args.out)
+    path = c.write_json(
+        "gradient",
+        dict(
+            quick=args.quick,
+            rows=rows,
+            memory_only=mem_rows,
+            goal=dict(
+                goal="grad / forward <= 4", worst_ratio=max(ratios), reached=max(ratios) <= 4.0
+            ),
+        ),
+        args.out,
+    )
     print(f"wrote {path}")
 
 

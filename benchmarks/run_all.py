@@ -1,8 +1,8 @@
 """Run every benchmark script (``--quick`` settings, JSON to results/quick/, by default).
 
-    python benchmarks/run_all.py            # all, quick settings (a few minutes on 2 cores)
-    python benchmarks/run_all.py --full     # the settings of benchmarks/README.md (long)
-    python benchmarks/run_all.py --only gradient batch_delays
+python benchmarks/run_all.py            # all, quick settings (a few minutes on 2 cores)
+python benchmarks/run_all.py --full     # the settings of benchmarks/README.md (long)
+python benchmarks/run_all.py --only gradient batch_delays
 """
 
 from __future__ import annotations

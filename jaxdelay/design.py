@@ -27,12 +27,12 @@ from __future__ import annotations
 import dataclasses
 
 import equinox as eqx
-import jax
 import jax.numpy as jnp
 import numpy as np
 from jax import Array
 
 from jaxdelay.closed_loop import ClosedLoop, simulate
+from jaxdelay.control.gains import eq19_gains
 from jaxdelay.control.pd import DelayedPD
 from jaxdelay.linearize import linearize
 from jaxdelay.model.plant import Plant, join_state
@@ -41,7 +41,14 @@ from jaxdelay.optimize import OptimizeResult, minimize
 from jaxdelay.reference.base import AbstractReference
 from jaxdelay.stability import spectral_abscissa, theorem1
 
-__all__ = ["LOSS_TERMS", "PDDesign", "learn_pd_gains", "pd_design"]
+__all__ = [
+    "LOSS_TERMS",
+    "PDDesign",
+    "formula_gains",
+    "learn_pd_gains",
+    "pd_design",
+    "with_max_delay",
+]
 
 #: names of the loss terms, in the order of the table above
 LOSS_TERMS = ("tracking", "effort", "voltage", "abscissa", "theorem1")
@@ -262,6 +269,15 @@ def with_max_delay(design: PDDesign, max_delay: float) -> PDDesign:
     return dataclasses.replace(design, max_delay=max(float(max_delay), design.max_delay))
 
 
+def formula_gains(plant: Plant, q0, omega0: float) -> dict:
+    """Eq. (19) gains at ``q0``: Kp of eq. (19), Kv of critical damping clipped at 0
+    (:func:`jaxdelay.control.eq19_gains` with H_ii at ``q0``)."""
+    Kp, Kv = eq19_gains(
+        jnp.diag(plant.chain.inertia_matrix(jnp.asarray(q0, float))), plant.motors, omega0
+    )
+    return {"Kp": jnp.asarray(Kp), "Kv": jnp.asarray(Kv)}
+
+
 def learn_pd_gains(design: PDDesign, initial: dict, **minimize_kwargs) -> OptimizeResult:
     """Minimise ``design.loss`` from ``initial`` gains with :func:`jaxdelay.optimize.minimize`."""
     missing = {"Kp", "Kv"} - set(initial)
@@ -273,8 +289,3 @@ def learn_pd_gains(design: PDDesign, initial: dict, **minimize_kwargs) -> Optimi
         v = jnp.broadcast_to(jnp.asarray(initial[k], float), (n,))
         gains[k] = v
     return minimize(design.loss, gains, **minimize_kwargs)
-
-
-def gains_to_numpy(gains) -> dict:
-    """``{"Kp": list, "Kv": list}`` for JSON."""
-    return {k: np.asarray(v, float).tolist() for k, v in jax.device_get(gains).items()}

@@ -23,15 +23,14 @@ import numpy as np
 
 from jaxdelay import plotting
 from jaxdelay.config import ConfigError, dumps
-from jaxdelay.control.gains import eq19_gains
-from jaxdelay.design import LOSS_TERMS, PDDesign, learn_pd_gains, pd_design
+from jaxdelay.design import LOSS_TERMS, PDDesign, formula_gains, learn_pd_gains, pd_design
 from jaxdelay.io import write_json_atomic, write_npz_atomic, write_text_atomic
 from jaxdelay.model.presets import PAPER_Q0, paper_plant
 from jaxdelay.paper.references import AMPLITUDE, HORIZON, paper_reference
 from jaxdelay.report import Report, Section, Table
 from jaxdelay.sweep import critical_delays, delay_sweep, gain_map, reoptimize_per_delay
 
-__all__ = ["RunDir", "formula_gains", "run_compare", "run_optimize", "run_sweep"]
+__all__ = ["RunDir", "run_compare", "run_optimize", "run_sweep"]
 
 PER_JOINT = ("tracking", "effort", "voltage")
 LOOP_WIDE = ("abscissa", "theorem1_lambda_max", "theorem1_margin", "theorem1_horizon")
@@ -88,12 +87,6 @@ def _plant_and_q0(config):
     if config["problem"]["preset"] != "paper":  # the schema allows only "paper"
         raise ConfigError(f"problem.preset: unknown preset {config['problem']['preset']!r}")
     return paper_plant(), jnp.asarray(PAPER_Q0)
-
-
-def formula_gains(plant, q0, omega0: float) -> dict:
-    """Eq. (19) gains at ``q0``: Kp of eq. (19), Kv of critical damping clipped at 0."""
-    Kp, Kv = eq19_gains(jnp.diag(plant.chain.inertia_matrix(q0)), plant.motors, omega0)
-    return {"Kp": jnp.asarray(Kp), "Kv": jnp.asarray(Kv)}
 
 
 def _design(config, plant, q0, reference: str, t1=None, dt=None, max_delay=None) -> PDDesign:
