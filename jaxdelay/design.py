@@ -112,15 +112,18 @@ class PDDesign(eqx.Module):
             max_delay=self.max_delay,
         )
 
-    def _tracking_metrics(self, gains, dt=None) -> dict:
+    def _tracking_metrics(self, gains, dt=None, trajectory=False) -> dict:
         sim = self.simulate(gains, dt)
         tracking = tracking_error(sim, self.scale)
-        return {
+        out = {
             "tracking": tracking,
             "effort": control_effort(sim, self.u_scale),
             "voltage": voltage_excess(sim, self.u_max) / self.u_max**2,
             "failed": (sim.result != 0) | ~jnp.all(jnp.isfinite(tracking)),
         }
+        if trajectory:
+            out.update(ts=sim.ts, q=sim.q, q_ref=sim.q_ref)
+        return out
 
     def _stability_metrics(self, gains) -> dict:
         lin = linearize(self.loop(gains))
@@ -134,16 +137,16 @@ class PDDesign(eqx.Module):
             "theorem1_horizon": th.horizon,
         }
 
-    def metrics(self, gains, dt: float | None = None) -> dict:
+    def metrics(self, gains, dt: float | None = None, trajectory: bool = False) -> dict:
         """Every metric of a gain set (traceable; vmap over gains or over :meth:`with_delay`).
 
         Returns a dict: ``tracking``, ``effort``, ``voltage`` ``(n,)`` per joint (the terms of
         the table in the module docstring before the mean over joints); ``failed`` (the
         simulation did not finish or its error is not finite); ``abscissa`` [1/s], ``stable``;
         ``theorem1_lambda_max`` [1/s], ``theorem1_margin``, ``theorem1_horizon`` [s] (Theorem 1
-        on the linearised loop).
+        on the linearised loop). With ``trajectory``: also ``ts``, ``q``, ``q_ref``.
         """
-        return {**self._tracking_metrics(gains, dt), **self._stability_metrics(gains)}
+        return {**self._tracking_metrics(gains, dt, trajectory), **self._stability_metrics(gains)}
 
     def terms(self, gains) -> dict:
         """The loss terms with nonzero weight, each a scalar (see the module docstring)."""

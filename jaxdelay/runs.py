@@ -155,11 +155,7 @@ def _evaluate(design: PDDesign, gain_sets: list[dict], dt: float) -> dict:
 
     @jax.jit
     def run(gs):
-        def one(g):
-            sim = design.simulate(g, dt)
-            return {**design.metrics(g, dt), "q": sim.q, "q_ref": sim.q_ref, "ts": sim.ts}
-
-        return jax.vmap(one)(gs)
+        return jax.vmap(lambda g: design.metrics(g, dt, trajectory=True))(gs)
 
     return run(_stack(gain_sets))
 

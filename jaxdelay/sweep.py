@@ -30,6 +30,7 @@ __all__ = [
     "gain_map",
     "reoptimize_per_delay",
     "shard_batch",
+    "to_host",
 ]
 
 
@@ -51,6 +52,16 @@ def shard_batch(x, sharding: NamedSharding | None):
     if pad:
         x = jnp.concatenate([x, jnp.repeat(x[-1:], pad, axis=0)])
     return jax.device_put(x, sharding), size
+
+
+def to_host(tree, size: int):
+    """Numpy copy of a batched result, first ``size`` rows; on several hosts (after
+    ``jax.distributed.initialize()``) every process gathers the whole batch."""
+    if jax.process_count() > 1:
+        from jax.experimental import multihost_utils
+
+        tree = multihost_utils.process_allgather(tree, tiled=True)
+    return jax.tree_util.tree_map(lambda a: np.asarray(a)[:size], tree)
 
 
 def _check_taus(taus) -> np.ndarray:
@@ -95,7 +106,7 @@ def delay_sweep(design: PDDesign, gains, taus, *, dt=None, shard: bool = True) -
     sharding = batch_sharding() if shard else None
     placed, size = shard_batch(t, sharding)
     out = _delay_metrics(design, gains, placed, dt, sharding)
-    return {"tau": t, **{k: np.asarray(v)[:size] for k, v in out.items()}}
+    return {"tau": t, **to_host(out, size)}
 
 
 def critical_delays(design: PDDesign, gain_sets) -> np.ndarray:
@@ -150,8 +161,7 @@ def reoptimize_per_delay(
 
         return batched(one, sharding)(ts)
 
-    out = run(placed)
-    return jax.tree_util.tree_map(lambda a: np.asarray(a)[:size], out)
+    return to_host(run(placed), size)
 
 
 def gain_map(design: PDDesign, kp, kv, tau=None, *, unit=None) -> GainChart:
