@@ -181,3 +181,32 @@ def test_frozen_jacobian_ros2_matches_exact_on_paper_loop():
     frozen = simulate(*args, x0=join_state(q0, jnp.zeros(5)), method="ros2-frozen")
     # both order 2 at dt = 1 ms; they differ by their (different) O(dt^2) errors
     assert float(jnp.max(jnp.abs((frozen.q - exact.q) / amp))) < 5e-3
+
+
+def _stiff_wrist():
+    """One revolute joint about z (no gravity torque) driven by the paper's stiffest motor, 5."""
+    chain = OpenChain(
+        "R", axes=[[0, 0, 1]], link_vectors=[[0.05, 0, 0]], com=[[0.025, 0, 0]], masses=[0.05],
+        gravity=(0, 0, -G),
+    )  # fmt: skip
+    m = paper_motors()
+    motor = DCMotors(**{k: getattr(m, k)[4:5] for k in ("R_R", "J_M", "N_v", "C_M", "C_E", "N_m")})
+    return Plant(chain, motor)
+
+
+def test_ros2_off_grid_delayed_velocity_feedback_stays_stable_and_converges():
+    """Delayed velocity feedback through a stiff motor, tau off the step grid: the linear history
+    of ROS2 converges (dt = 1 ms vs 0.25 ms), the cubic-Hermite history diverges."""
+    plant = _stiff_wrist()
+    unit = plant.motors.back_emf_gain()
+    pd = DelayedPD(3.0 * unit, 0.1 * unit)
+    ref, tau = JointStep([0.0], [0.1], 0.1), 0.1606
+    runs = [simulate(plant, pd, ref, tau, 1.5, dt, x0=jnp.zeros(2)) for dt in (1e-3, 2.5e-4)]
+    assert all(int(r.result) == 0 for r in runs)
+    np.testing.assert_allclose(runs[0].q[-1], runs[1].q[::4][-1], atol=2e-4)
+
+    class HermiteROS2(jd.solver.ROS2):
+        linear_history = False
+
+    bad = simulate(plant, pd, ref, tau, 1.5, 1e-3, x0=jnp.zeros(2), method=HermiteROS2())
+    assert int(bad.result) != 0 or float(jnp.max(jnp.abs(bad.q))) > 10.0

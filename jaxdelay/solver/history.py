@@ -27,6 +27,17 @@ the stepper keeps its order (4 for RK4, 2 for ROS2; measured and tested). It is
 continuous in tau (the extrapolant is the same polynomial as the interpolant of that
 segment) and treats the delayed argument explicitly.
 
+Linear interpolation (``linear=True``, used by the stiff ROS2)
+-------------------------------------------------------------
+For a stiff system the stored derivatives ``f_j`` of the fast components are large and
+inaccurate (their transients last far less than a step), and the Hermite cubic built from them
+overshoots between grid points. Read off the grid (``tau / h`` not an integer) and fed back
+through a delayed velocity gain, that overshoot grows from one delay interval to the next: on the
+paper's robot (actuator poles to 4e7 1/s, PD with Kv = 0.1 N_v C_E) the loop diverged at
+tau = 0.16 s with dt = 1 ms and at dt = 0.25 ms alike, while on-grid delays and the linearised
+loop were stable. The linear interpolant is a convex combination of stored states (no
+overshoot), O(h^2) like ROS2 itself, and still continuous in tau.
+
 ``tau == 0`` (exactly): the delayed state is the stage state itself, so the solve is
 the underlying ODE method applied to ``x' = f(t, x, x)``, bit for bit, and the
 Rosenbrock Jacobian includes the delayed argument. The limit ``tau -> 0+`` differs
@@ -94,6 +105,8 @@ class RingHistory(eqx.Module):
     past: Callable
     t0: float = eqx.field(static=True)
     h: float = eqx.field(static=True)
+    #: linear instead of cubic-Hermite interpolation (see the module docstring)
+    linear: bool = eqx.field(static=True, default=False)
 
     @property
     def size(self) -> int:
@@ -142,7 +155,10 @@ class RingHistory(eqx.Module):
         def base(v):
             # the past for s <= t0 (argument clamped so the unused branch stays finite)
             x_past = jnp.asarray(self.past(self.t0 + jnp.minimum(v, 0.0) * self.h), dtype)
-            x_seg = hermite(v - j, x0, f0, x1, f1, self.h)
+            if self.linear:
+                x_seg = x0 + (v - j) * (x1 - x0)
+            else:
+                x_seg = hermite(v - j, x0, f0, x1, f1, self.h)
             return jnp.where(v <= 0.0, x_past, x_seg)
 
         x_d = base(u)

@@ -44,6 +44,8 @@ class ROS2(AbstractStepper):
 
     order: ClassVar[int] = 2
     name: ClassVar[str] = "ros2"
+    #: delayed states by linear interpolation: the Hermite cubic overshoots on stiff components
+    linear_history: ClassVar[bool] = True
     jacobian: jax.Array | None = None
 
     def step(

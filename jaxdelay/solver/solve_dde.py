@@ -71,7 +71,15 @@ def _solve(
         x, (xb, fb), (x_prev, f_prev), t_div = carry
         xb, fb = RingHistory.push(xb, fb, k - 1, x_prev, f_prev)
         hist = RingHistory(
-            xb=xb, fb=fb, head=k, x_head=x, f_head=jnp.zeros_like(x), past=past, t0=t0, h=h
+            xb=xb,
+            fb=fb,
+            head=k,
+            x_head=x,
+            f_head=jnp.zeros_like(x),
+            past=past,
+            t0=t0,
+            h=h,
+            linear=stepper.linear_history,
         )
         x_new, f_k = stepper.step(vector_field, args, k, t0, h, r, x, hist)
         active = k < n_steps

@@ -25,6 +25,8 @@ class AbstractStepper(eqx.Module):
 
     order: ClassVar[int]
     name: ClassVar[str]
+    #: read the delayed state by linear (True) or cubic-Hermite (False) interpolation
+    linear_history: ClassVar[bool] = False
 
     @abc.abstractmethod
     def step(
