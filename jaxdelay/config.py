@@ -72,7 +72,13 @@ SCHEMA: dict[str, dict[str, Key]] = {
         "patience": Key("int", 15, "early stop after this many steps without progress", lo=1),
         "rtol": Key("float", 1e-3, "relative improvement that counts as progress", lo=0.0),
         "clip_norm": Key("float", 1.0, "gradient clipping (global norm)", positive=True),
-        "kv_init": Key("float", 0.1, "initial Kv in units of N_v C_E", positive=True),
+        "td_init": Key("float", 0.1, "initial derivative time Kv / Kp [s]", positive=True),
+        "parametrization": Key(
+            "str",
+            "derivative-time",
+            "optimised variables: log(Kp, Kv/Kp) or log(Kp, Kv)",
+            choices=("derivative-time", "gains"),
+        ),
     },
     "sweep": {
         "tau_min": Key("float", 0.0, "smallest delay [s]", lo=0.0),
@@ -80,7 +86,7 @@ SCHEMA: dict[str, dict[str, Key]] = {
         "num": Key("int", 256, "number of delays", lo=1),
         "chunk": Key("int", 64, "delays per saved chunk (resume granularity)", lo=1),
         "t1": Key("float", 2.0, "horizon of the swept simulations [s]", positive=True),
-        "dt": Key("float", 0.001, "step of the swept simulations [s]", positive=True),
+        "dt": Key("float", 0.002, "step of the swept simulations [s]", positive=True),
         "learned": Key("str", "", "optimize run directory whose gains are swept too ('': none)"),
         "reoptimize": Key("int", 0, "delays at which the gains are re-optimised (0: skip)", lo=0),
         "reoptimize_steps": Key("int", 60, "adam steps of each re-optimisation", lo=1),

@@ -43,10 +43,13 @@ from jaxdelay.stability import spectral_abscissa, theorem1
 
 __all__ = [
     "LOSS_TERMS",
+    "PARAMETRIZATIONS",
     "PDDesign",
     "formula_gains",
     "learn_pd_gains",
     "pd_design",
+    "from_design_variables",
+    "to_design_variables",
     "with_max_delay",
 ]
 
@@ -281,14 +284,49 @@ def formula_gains(plant: Plant, q0, omega0: float) -> dict:
     return {"Kp": jnp.asarray(Kp), "Kv": jnp.asarray(Kv)}
 
 
-def learn_pd_gains(design: PDDesign, initial: dict, **minimize_kwargs) -> OptimizeResult:
-    """Minimise ``design.loss`` from ``initial`` gains with :func:`jaxdelay.optimize.minimize`."""
+#: how :func:`learn_pd_gains` parametrises the gains (both keep them positive through logs)
+PARAMETRIZATIONS = ("derivative-time", "gains")
+
+
+def to_design_variables(gains, parametrization: str = "derivative-time") -> dict:
+    """``{"Kp", "Kv"}`` -> the optimised variables: ``{"Kp", "Td"}`` with ``Td = Kv / Kp`` [s]
+    (``"derivative-time"``), or the gains themselves (``"gains"``)."""
+    if parametrization == "gains":
+        return dict(gains)
+    if parametrization == "derivative-time":
+        return {"Kp": gains["Kp"], "Td": gains["Kv"] / gains["Kp"]}
+    raise ValueError(
+        f"parametrization must be one of {list(PARAMETRIZATIONS)}; got {parametrization!r}"
+    )
+
+
+def from_design_variables(p, parametrization: str = "derivative-time") -> dict:
+    """Inverse of :func:`to_design_variables`."""
+    if parametrization == "gains":
+        return {"Kp": p["Kp"], "Kv": p["Kv"]}
+    return {"Kp": p["Kp"], "Kv": p["Kp"] * p["Td"]}
+
+
+def learn_pd_gains(
+    design: PDDesign, initial: dict, parametrization: str = "derivative-time", **minimize_kwargs
+) -> OptimizeResult:
+    """Minimise ``design.loss`` from ``initial`` gains with :func:`jaxdelay.optimize.minimize`.
+
+    ``parametrization="derivative-time"`` (default) optimises ``log Kp`` and ``log Td``,
+    ``Td = Kv / Kp``; ``"gains"`` optimises ``log Kp`` and ``log Kv``. On the paper's robot the
+    second is trapped: while Kp climbs from the eq. (19) value (1e-2 N_v C_E) the loss prefers a
+    small Kv, log Kv falls, and adam stops on the plateau Kv -> 0 (loss 0.053 at tau = 0.2 s)
+    before the better optimum Kv ~ 0.5 N_v C_E (loss 0.035) is reached; with Td the velocity
+    gain grows with Kp and the run reaches the latter. ``result.params`` are always
+    ``{"Kp", "Kv"}``.
+    """
     missing = {"Kp", "Kv"} - set(initial)
     if missing:
         raise ValueError(f"initial gains must have keys 'Kp' and 'Kv'; missing {sorted(missing)}")
     n = design.n
-    gains = {}
-    for k in ("Kp", "Kv"):
-        v = jnp.broadcast_to(jnp.asarray(initial[k], float), (n,))
-        gains[k] = v
-    return minimize(design.loss, gains, **minimize_kwargs)
+    gains = {k: jnp.broadcast_to(jnp.asarray(initial[k], float), (n,)) for k in ("Kp", "Kv")}
+    start = to_design_variables(gains, parametrization)
+    res = minimize(
+        lambda p: design.loss(from_design_variables(p, parametrization)), start, **minimize_kwargs
+    )
+    return eqx.tree_at(lambda r: r.params, res, from_design_variables(res.params, parametrization))

@@ -113,8 +113,7 @@ def _design(config, plant, q0, reference: str, t1=None, dt=None, max_delay=None)
 def _learn(run: RunDir, config, design: PDDesign, formula: dict) -> dict:
     """The optimisation stage: learned gains, loss history, wall time (resumable)."""
     o = config["optimize"]
-    unit = design.plant.motors.back_emf_gain()
-    init = {"Kp": formula["Kp"], "Kv": o["kv_init"] * unit}
+    init = {"Kp": formula["Kp"], "Kv": o["td_init"] * formula["Kp"]}
 
     def compute():
         _log(f"optimising Kp, Kv at tau = {float(design.tau)} s (adam, {o['steps']} steps max)")
@@ -127,6 +126,7 @@ def _learn(run: RunDir, config, design: PDDesign, formula: dict) -> dict:
             patience=o["patience"],
             rtol=o["rtol"],
             clip_norm=o["clip_norm"],
+            parametrization=o["parametrization"],
             checkpoint=run.path / "optimizer.ckpt",
         )
         return {
@@ -457,11 +457,11 @@ def run_sweep(config: dict, out) -> dict:
     )
     if s["reoptimize"]:
         rt = _delay_grid(max(s["tau_min"], 1e-3), s["tau_max"], s["reoptimize"])
-        init = sets["eq. (19)"]
-        init = {
-            "Kp": init["Kp"],
-            "Kv": config["optimize"]["kv_init"] * plant.motors.back_emf_gain(),
-        }
+        # warm start from the learned gains when the sweep has them, else from eq. (19)
+        start = "learned" if "learned" in sets else "eq. (19)"
+        init = sets[start]
+        if start == "eq. (19)":
+            init = {"Kp": init["Kp"], "Kv": config["optimize"]["td_init"] * init["Kp"]}
 
         def reopt():
             t = time.perf_counter()
@@ -473,6 +473,7 @@ def run_sweep(config: dict, out) -> dict:
                 steps=s["reoptimize_steps"],
                 learning_rate=config["optimize"]["learning_rate"],
                 clip_norm=config["optimize"]["clip_norm"],
+                parametrization=config["optimize"]["parametrization"],
             )
             return {
                 "tau": rt,
@@ -506,7 +507,8 @@ def run_sweep(config: dict, out) -> dict:
         ok = np.isfinite(ro["best_loss"])
         metrics["reoptimize"]["failed_delays"] = rt[~ok].tolist()
         sec.findings.append(
-            f"re-optimised at {len(rt)} delays ({s['reoptimize_steps']} adam steps each, "
+            f"re-optimised from the {start} gains at {len(rt)} delays "
+            f"({s['reoptimize_steps']} adam steps each, "
             f"{float(ro['seconds']):.1f} s in one call): Kp/(N_v C_E) of joint 1 from "
             f"{ro['Kp'][0, 0] / unit[0]:.3g} at tau = {rt[0]:.3g} s to "
             f"{ro['Kp'][-1, 0] / unit[0]:.3g} at {rt[-1]:.3g} s."

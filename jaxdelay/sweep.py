@@ -16,7 +16,12 @@ import jax.numpy as jnp
 import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
-from jaxdelay.design import PDDesign, with_max_delay
+from jaxdelay.design import (
+    PDDesign,
+    from_design_variables,
+    to_design_variables,
+    with_max_delay,
+)
 from jaxdelay.linearize import linearize
 from jaxdelay.optimize import ScanResult, minimize_scan
 from jaxdelay.stability import critical_delay
@@ -137,17 +142,20 @@ def reoptimize_per_delay(
     steps: int,
     learning_rate: float = 0.3,
     clip_norm: float = 1.0,
+    parametrization: str = "derivative-time",
     shard: bool = True,
 ) -> ScanResult:
     """Minimise ``design.loss`` separately at every delay, in one vmapped optimisation.
 
     Each delay runs ``steps`` adam steps of :func:`jaxdelay.optimize.minimize_scan` from the same
-    ``initial`` gains. Returns a :class:`~jaxdelay.optimize.ScanResult` batched over the delays:
-    ``params["Kp"]`` ``(T, n)``, ``best_loss`` ``(T,)``, ``losses`` ``(T, steps)`` (numpy).
+    ``initial`` gains, in the ``parametrization`` of :func:`jaxdelay.design.learn_pd_gains`.
+    Returns a :class:`~jaxdelay.optimize.ScanResult` batched over the delays: ``params["Kp"]``
+    ``(T, n)`` (always gains), ``best_loss`` ``(T,)``, ``losses`` ``(T, steps)`` (numpy).
     """
     t = _check_taus(taus)
     design = with_max_delay(design, float(t.max()))
     init = {k: jnp.broadcast_to(jnp.asarray(initial[k], float), (design.n,)) for k in ("Kp", "Kv")}
+    start = to_design_variables(init, parametrization)
     sharding = batch_sharding() if shard else None
     placed, size = shard_batch(t, sharding)
 
@@ -155,8 +163,15 @@ def reoptimize_per_delay(
     def run(ts):
         def one(tau):
             d = design.with_delay(tau)
-            return minimize_scan(
-                d.loss, init, steps=steps, learning_rate=learning_rate, clip_norm=clip_norm
+            res = minimize_scan(
+                lambda p: d.loss(from_design_variables(p, parametrization)),
+                start,
+                steps=steps,
+                learning_rate=learning_rate,
+                clip_norm=clip_norm,
+            )
+            return eqx.tree_at(
+                lambda r: r.params, res, from_design_variables(res.params, parametrization)
             )
 
         return batched(one, sharding)(ts)

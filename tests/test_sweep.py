@@ -11,7 +11,12 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jaxdelay.design import pd_design, with_max_delay
+from jaxdelay.design import (
+    from_design_variables,
+    pd_design,
+    to_design_variables,
+    with_max_delay,
+)
 from jaxdelay.optimize import minimize_scan
 from jaxdelay.reference import JointStep
 from jaxdelay.sweep import critical_delays, delay_sweep, gain_map, reoptimize_per_delay
@@ -88,13 +93,18 @@ def test_reoptimised_bandwidth_falls_with_the_delay(design):
     vmapped = np.asarray(res.params["Kp"][:, 0])
     assert vmapped[0] > 1.3 * vmapped[1]
     assert np.all(res.best_loss < res.losses[:, 0])
+    # the same optimisation alone, in the derivative-time variables (Kp, Td = Kv / Kp)
+    d = with_max_delay(design, 0.08).with_delay(0.08)
     serial = minimize_scan(
-        with_max_delay(design, 0.08).with_delay(0.08).loss,
-        _gains(design, 10.0, 1e-3),
+        lambda p: d.loss(from_design_variables(p)),
+        to_design_variables(_gains(design, 10.0, 1e-3)),
         steps=40,
         learning_rate=0.3,
     )
     np.testing.assert_allclose(vmapped[1], serial.params["Kp"][0], rtol=1e-8)
+    np.testing.assert_allclose(
+        res.params["Kv"][1, 0], serial.params["Kp"][0] * serial.params["Td"][0], rtol=1e-8
+    )
 
 
 def test_bad_sweep_input_names_the_parameter(design):
