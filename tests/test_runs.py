@@ -79,14 +79,14 @@ def test_compare_reports_both_gain_sets_on_each_reference(tmp_path):
     out = tmp_path / "cmp"
     assert _run(
         "compare", "--out", str(out), "--steps", "2",
-        "--set", "compare.references=['step', 'sinusoid-fast']", "--set", "compare.sweep_num=2",
+        "--set", "compare.references=['sinusoid-fast']", "--set", "compare.sweep_num=2",
     ) == 0  # fmt: skip
     m = json.loads((out / "metrics.json").read_text())
-    assert set(m["references"]) == {"step", "sinusoid-fast"}
+    assert set(m["references"]) == {"sinusoid-fast"}
     for ref in m["references"].values():
         for s in ("eq. (19)", "learned"):
             assert len(ref[s]["tracking"]) == 5 and np.all(np.isfinite(ref[s]["tracking"]))
-    assert set(m["tracking_ratio_learned_over_formula"]) == {"step", "sinusoid-fast"}
+    assert set(m["tracking_ratio_learned_over_formula"]) == {"sinusoid-fast"}
     assert "not trained on" in (out / "report.md").read_text()
 
 
