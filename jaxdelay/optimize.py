@@ -95,10 +95,7 @@ def minimize(
     if not clip_norm > 0:
         raise ValueError(f"clip_norm must be > 0; got {clip_norm}")
     _check_positive_tree(params)
-    opt = optax.chain(
-        optax.clip_by_global_norm(clip_norm),
-        optimizer if optimizer is not None else optax.adam(learning_rate),
-    )
+    opt = _chain(optimizer, learning_rate, clip_norm)
     log_params = jax.tree_util.tree_map(lambda p: jnp.log(jnp.asarray(p, float)), params)
     opt_state = opt.init(log_params)
     step0, losses, best, best_loss, skipped = 0, [], log_params, np.inf, 0
@@ -110,22 +107,7 @@ def minimize(
     def log_loss(lp):
         return loss(jax.tree_util.tree_map(jnp.exp, lp))
 
-    @eqx.filter_jit
-    def step(lp, state):
-        value, grad = jax.value_and_grad(log_loss)(lp)
-        finite = jnp.isfinite(value) & jnp.all(
-            jnp.stack([jnp.all(jnp.isfinite(g)) for g in jax.tree_util.tree_leaves(grad)])
-        )
-        grad = jax.tree_util.tree_map(lambda g: jnp.where(finite, g, 0.0), grad)
-        updates, new_state = opt.update(grad, state, lp)
-        new_lp = optax.apply_updates(lp, updates)
-        keep = lambda new, old: jnp.where(finite, new, old)  # noqa: E731
-        return (
-            jax.tree_util.tree_map(keep, new_lp, lp),
-            jax.tree_util.tree_map(keep, new_state, state),
-            value,
-            finite,
-        )
+    step = eqx.filter_jit(lambda lp, state: _guarded_step(opt, log_loss, lp, state))
 
     stopped, since_best, t_start = "max_steps", 0, time.perf_counter()
     k = step0
@@ -169,6 +151,33 @@ def minimize(
         steps=steps,
         stopped=stopped,
         skipped=skipped,
+    )
+
+
+def _chain(optimizer, learning_rate, clip_norm):
+    """Gradient clipping to global norm ``clip_norm``, then ``optimizer`` (default adam)."""
+    return optax.chain(
+        optax.clip_by_global_norm(clip_norm),
+        optimizer if optimizer is not None else optax.adam(learning_rate),
+    )
+
+
+def _guarded_step(opt, log_loss, lp, state):
+    """One optax step on ``log_loss`` with the NaN guard: a non-finite loss or gradient leaves
+    the parameters and optimiser state unchanged. ``(lp, state, loss, finite)``."""
+    value, grad = jax.value_and_grad(log_loss)(lp)
+    finite = jnp.isfinite(value) & jnp.all(
+        jnp.stack([jnp.all(jnp.isfinite(g)) for g in jax.tree_util.tree_leaves(grad)])
+    )
+    grad = jax.tree_util.tree_map(lambda g: jnp.where(finite, g, 0.0), grad)
+    updates, new_state = opt.update(grad, state, lp)
+    new_lp = optax.apply_updates(lp, updates)
+    keep = lambda new, old: jnp.where(finite, new, old)  # noqa: E731
+    return (
+        jax.tree_util.tree_map(keep, new_lp, lp),
+        jax.tree_util.tree_map(keep, new_state, state),
+        value,
+        finite,
     )
 
 
@@ -229,10 +238,7 @@ def minimize_scan(
         raise ValueError(f"steps must be >= 1; got {steps}")
     if not clip_norm > 0:
         raise ValueError(f"clip_norm must be > 0; got {clip_norm}")
-    opt = optax.chain(
-        optax.clip_by_global_norm(clip_norm),
-        optimizer if optimizer is not None else optax.adam(learning_rate),
-    )
+    opt = _chain(optimizer, learning_rate, clip_norm)
     lp0 = jax.tree_util.tree_map(lambda p: jnp.log(jnp.asarray(p, float)), params)
 
     def log_loss(lp):
@@ -240,25 +246,11 @@ def minimize_scan(
 
     def body(carry, _):
         lp, state, best_lp, best, skipped = carry
-        value, grad = jax.value_and_grad(log_loss)(lp)
-        finite = jnp.isfinite(value) & jnp.all(
-            jnp.stack([jnp.all(jnp.isfinite(g)) for g in jax.tree_util.tree_leaves(grad)])
-        )
-        grad = jax.tree_util.tree_map(lambda g: jnp.where(finite, g, 0.0), grad)
-        updates, new_state = opt.update(grad, state, lp)
-        new_lp = optax.apply_updates(lp, updates)
+        new_lp, new_state, value, finite = _guarded_step(opt, log_loss, lp, state)
         better = finite & (value < best)
-        pick = lambda cond, a, b: jax.tree_util.tree_map(  # noqa: E731
-            lambda x, y: jnp.where(cond, x, y), a, b
-        )
-        carry = (
-            pick(finite, new_lp, lp),
-            pick(finite, new_state, state),
-            pick(better, lp, best_lp),
-            jnp.where(better, value, best),
-            skipped + (~finite).astype(jnp.int32),
-        )
-        return carry, value
+        best_lp = jax.tree_util.tree_map(lambda a, b: jnp.where(better, a, b), lp, best_lp)
+        best = jnp.where(better, value, best)
+        return (new_lp, new_state, best_lp, best, skipped + (~finite).astype(jnp.int32)), value
 
     init = (lp0, opt.init(lp0), lp0, jnp.asarray(jnp.inf), jnp.asarray(0, jnp.int32))
     (_, _, best_lp, best, skipped), losses = jax.lax.scan(body, init, None, length=int(steps))
