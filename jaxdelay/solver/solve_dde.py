@@ -137,8 +137,9 @@ def solve_dde(
         history: the past ``x(t)`` for ``t <= t0``: an array of shape ``(n,)`` (constant
             past) or a callable ``t -> (n,)``. The initial state is ``history(t0)``.
         tau: delay ``>= 0`` (same time unit as ``t``), scalar; may be traced (jit, vmap,
-            grad). Need not be a multiple of ``dt``; delayed states come from a cubic
-            Hermite interpolant, so the solution is differentiable in ``tau``.
+            grad). Need not be a multiple of ``dt``; delayed states come from an
+            interpolant of the stored steps (cubic Hermite for RK4, linear for ROS2, see
+            :mod:`jaxdelay.solver.history`), so the solution is differentiable in ``tau``.
         t1: final time (static Python float, ``> t0``).
         dt: requested step (static, ``> 0``). The step used is ``h = (t1 - t0) / N`` with
             ``N = ceil((t1 - t0) / dt)``, so that ``t1`` is on the grid.
