@@ -40,12 +40,14 @@ from jaxdelay.objectives import control_effort, tracking_error, voltage_excess
 from jaxdelay.optimize import OptimizeResult, minimize
 from jaxdelay.reference.base import AbstractReference
 from jaxdelay.stability import spectral_abscissa, theorem1
+from jaxdelay.stability.validate import check_delay, check_positive
 
 __all__ = [
     "LOSS_TERMS",
     "PARAMETRIZATIONS",
     "PDDesign",
     "formula_gains",
+    "gain_arrays",
     "learn_pd_gains",
     "pd_design",
     "from_design_variables",
@@ -128,17 +130,21 @@ class PDDesign(eqx.Module):
             out.update(ts=sim.ts, q=sim.q, q_ref=sim.q_ref)
         return out
 
-    def _stability_metrics(self, gains) -> dict:
+    def _stability_metrics(self, gains, spectrum: bool = True, bound: bool = True) -> dict:
+        """Spectral abscissa (``spectrum``) and Theorem 1 (``bound``) of the linearised loop."""
         lin = linearize(self.loop(gains))
-        sigma = spectral_abscissa(lin.A0, lin.A1, self.tau, N=self.N)
-        th = theorem1(lin.A0, lin.A1, self.tau, self.alpha, self.beta, t_final=self.t_final)
-        return {
-            "abscissa": sigma,
-            "stable": sigma < 0,
-            "theorem1_lambda_max": th.lambda_max,
-            "theorem1_margin": th.margin,
-            "theorem1_horizon": th.horizon,
-        }
+        out = {}
+        if spectrum:
+            sigma = spectral_abscissa(lin.A0, lin.A1, self.tau, N=self.N)
+            out.update(abscissa=sigma, stable=sigma < 0)
+        if bound:
+            th = theorem1(lin.A0, lin.A1, self.tau, self.alpha, self.beta, t_final=self.t_final)
+            out.update(
+                theorem1_lambda_max=th.lambda_max,
+                theorem1_margin=th.margin,
+                theorem1_horizon=th.horizon,
+            )
+        return out
 
     def metrics(self, gains, dt: float | None = None, trajectory: bool = False) -> dict:
         """Every metric of a gain set (traceable; vmap over gains or over :meth:`with_delay`).
@@ -159,14 +165,13 @@ class PDDesign(eqx.Module):
             for t in ("tracking", "effort", "voltage"):
                 if self.weight(t):
                     out[t] = jnp.mean(m[t])
-        if self.weight("abscissa") or self.weight("theorem1"):
-            lin = linearize(self.loop(gains))
-            if self.weight("abscissa"):
-                sigma = spectral_abscissa(lin.A0, lin.A1, self.tau, N=self.N)
-                out["abscissa"] = jnp.maximum(sigma + self.abscissa_target, 0.0)
-            if self.weight("theorem1"):
-                th = theorem1(lin.A0, lin.A1, self.tau, self.alpha, self.beta, t_final=self.t_final)
-                out["theorem1"] = jnp.maximum(-th.margin, 0.0)
+        spectrum, bound = bool(self.weight("abscissa")), bool(self.weight("theorem1"))
+        if spectrum or bound:
+            m = self._stability_metrics(gains, spectrum, bound)
+            if spectrum:
+                out["abscissa"] = jnp.maximum(m["abscissa"] + self.abscissa_target, 0.0)
+            if bound:
+                out["theorem1"] = jnp.maximum(-m["theorem1_margin"], 0.0)
         return out
 
     def loss(self, gains) -> Array:
@@ -175,13 +180,6 @@ class PDDesign(eqx.Module):
 
     def __call__(self, gains) -> Array:
         return self.loss(gains)
-
-
-def _positive(name, value):
-    v = float(value)
-    if not (np.isfinite(v) and v > 0):
-        raise ValueError(f"{name} must be a finite number > 0; got {value!r}")
-    return v
 
 
 def pd_design(
@@ -219,10 +217,8 @@ def pd_design(
     if not isinstance(reference, AbstractReference):
         raise ValueError(f"reference must be a jaxdelay reference; got {type(reference).__name__}")
     n = plant.n
-    tau = float(tau)
-    if not (np.isfinite(tau) and tau >= 0):
-        raise ValueError(f"tau must be a finite delay >= 0 [s]; got {tau!r}")
-    t1, dt = _positive("t1", t1), _positive("dt", dt)
+    tau = float(check_delay(tau))
+    t1, dt = float(check_positive(t1, "t1")), float(check_positive(dt, "dt"))
     if dt > t1:
         raise ValueError(f"dt must be <= t1; got dt = {dt}, t1 = {t1}")
     scale = np.broadcast_to(np.asarray(scale, float), (n,)).copy()
@@ -237,9 +233,8 @@ def pd_design(
             raise ValueError(f"weights[{k!r}] must be a finite number >= 0; got {w!r}")
     if not any(float(w) > 0 for w in weights.values()):
         raise ValueError(f"at least one weight must be > 0; got {weights}")
-    for name, v in (("t_final", t_final), ("abscissa_target", abscissa_target)):
-        if not (np.isfinite(float(v)) and float(v) >= 0):
-            raise ValueError(f"{name} must be a finite number >= 0; got {v!r}")
+    check_delay(t_final, "t_final")
+    check_delay(abscissa_target, "abscissa_target")
     if int(N) < 4:
         raise ValueError(f"N must be an integer >= 4; got {N!r}")
     max_delay = tau if max_delay is None else float(max_delay)
@@ -256,10 +251,10 @@ def pd_design(
         scale=jnp.asarray(scale),
         tau=jnp.asarray(tau),
         x0=x0,
-        u_scale=jnp.asarray(_positive("u_scale", u_scale)),
-        u_max=jnp.asarray(_positive("u_max", u_max)),
-        alpha=jnp.asarray(_positive("alpha", alpha)),
-        beta=jnp.asarray(_positive("beta", beta)),
+        u_scale=check_positive(u_scale, "u_scale"),
+        u_max=check_positive(u_max, "u_max"),
+        alpha=check_positive(alpha, "alpha"),
+        beta=check_positive(beta, "beta"),
         t_final=jnp.asarray(float(t_final)),
         abscissa_target=jnp.asarray(float(abscissa_target)),
         t1=t1,
@@ -282,6 +277,14 @@ def formula_gains(plant: Plant, q0, omega0: float) -> dict:
         jnp.diag(plant.chain.inertia_matrix(jnp.asarray(q0, float))), plant.motors, omega0
     )
     return {"Kp": jnp.asarray(Kp), "Kv": jnp.asarray(Kv)}
+
+
+def gain_arrays(gains, n: int) -> dict:
+    """``{"Kp": (n,), "Kv": (n,)}`` float arrays from scalars or per-joint values."""
+    missing = {"Kp", "Kv"} - set(gains)
+    if missing:
+        raise ValueError(f"gains must have keys 'Kp' and 'Kv'; missing {sorted(missing)}")
+    return {k: jnp.broadcast_to(jnp.asarray(gains[k], float), (n,)) for k in ("Kp", "Kv")}
 
 
 #: how :func:`learn_pd_gains` parametrises the gains (both keep them positive through logs)
@@ -320,12 +323,7 @@ def learn_pd_gains(
     gain grows with Kp and the run reaches the latter. ``result.params`` are always
     ``{"Kp", "Kv"}``.
     """
-    missing = {"Kp", "Kv"} - set(initial)
-    if missing:
-        raise ValueError(f"initial gains must have keys 'Kp' and 'Kv'; missing {sorted(missing)}")
-    n = design.n
-    gains = {k: jnp.broadcast_to(jnp.asarray(initial[k], float), (n,)) for k in ("Kp", "Kv")}
-    start = to_design_variables(gains, parametrization)
+    start = to_design_variables(gain_arrays(initial, design.n), parametrization)
     res = minimize(
         lambda p: design.loss(from_design_variables(p, parametrization)), start, **minimize_kwargs
     )

@@ -39,18 +39,7 @@ def joint_panels(ts, series: dict, joint_types, title: str, path, reference=None
 
 def norm_plot(ts, series: dict, title: str, path, log: bool = True) -> Path:
     """Squared state norms ||x(t)||^2 of several runs, ``series`` label -> ``(N,)``."""
-    fig, ax = plt.subplots(figsize=(7, 3.2))
-    for label, values in series.items():
-        ax.plot(ts, np.asarray(values), lw=1.3, label=label)
-    if log:
-        ax.set_yscale("log")
-    ax.set_xlabel("t [s]")
-    ax.set_ylabel("||x(t) - x_ref(t)||^2")
-    ax.grid(alpha=0.3)
-    ax.legend(fontsize=8)
-    ax.set_title(title, fontsize=10)
-    fig.tight_layout()
-    return _save(fig, path)
+    return curves(ts, series, "t [s]", "||x(t) - x_ref(t)||^2", title, path, logy=log)
 
 
 def _save(fig, path) -> Path:

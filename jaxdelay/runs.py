@@ -142,6 +142,23 @@ def _learn(run: RunDir, config, design: PDDesign, formula: dict) -> dict:
     return run.stage("optimize", compute)
 
 
+def _optimizer_summary(learned: dict) -> dict:
+    return {
+        "steps": int(learned["steps"]),
+        "stopped": str(learned["stopped"]),
+        "seconds": float(learned["seconds"]),
+        "initial_loss": float(learned["losses"][0]),
+        "best_loss": float(learned["best_loss"]),
+    }
+
+
+def _training_finding(opt: dict, reference: str) -> str:
+    return (
+        f"Training on '{reference}': loss {opt['initial_loss']:.4g} -> {opt['best_loss']:.4g} "
+        f"in {opt['steps']} adam steps ({opt['stopped']}, {opt['seconds']:.1f} s)."
+    )
+
+
 def _gains(stage) -> dict:
     return {"Kp": jnp.asarray(stage["Kp"]), "Kv": jnp.asarray(stage["Kv"])}
 
@@ -200,13 +217,7 @@ def run_optimize(config: dict, out) -> dict:
         "gains_over_NvCE": {
             s: {k: (np.asarray(g[k]) / unit).tolist() for k in g} for s, g in sets.items()
         },
-        "optimizer": {
-            "steps": int(learned["steps"]),
-            "stopped": str(learned["stopped"]),
-            "seconds": float(learned["seconds"]),
-            "initial_loss": float(learned["losses"][0]),
-            "best_loss": float(learned["best_loss"]),
-        },
+        "optimizer": _optimizer_summary(learned),
         "metrics": {
             s: {k: np.asarray(v).tolist() for k, v in m.items() if k not in ("q", "q_ref", "ts")}
             for s, m in by_set.items()
@@ -232,10 +243,8 @@ def run_optimize(config: dict, out) -> dict:
         ),
     ]
     sec = Section("optimize", f"Learned vs eq. (19) gains at tau = {p['tau']} s")
-    opt = metrics["optimizer"]
     sec.findings.append(
-        f"adam: loss {opt['initial_loss']:.4g} -> {opt['best_loss']:.4g} in {opt['steps']} steps "
-        f"({opt['stopped']}, {opt['seconds']:.1f} s)."
+        _training_finding(metrics["optimizer"], p["reference"])
         + _step_check(config, design, by_set, p["reference"])
     )
     sec.tables.append(
@@ -304,10 +313,6 @@ def _learned_from(path: str) -> dict:
         return {"Kp": jnp.asarray(d["Kp"]), "Kv": jnp.asarray(d["Kv"])}
 
 
-def _delay_grid(lo, hi, num) -> np.ndarray:
-    return np.linspace(lo, hi, num)
-
-
 def _chunked_sweep(run: RunDir, design, gains, taus, chunk: int, name: str, dt=None) -> dict:
     parts = []
     n_chunks = -(-len(taus) // chunk)
@@ -354,7 +359,7 @@ def run_sweep(config: dict, out) -> dict:
     sets = {"eq. (19)": formula_gains(plant, q0, p["omega0"])}
     if s["learned"]:
         sets["learned"] = _learned_from(s["learned"])
-    taus = _delay_grid(s["tau_min"], s["tau_max"], s["num"])
+    taus = np.linspace(s["tau_min"], s["tau_max"], s["num"])
     design = _design(
         config,
         plant,
@@ -403,35 +408,27 @@ def run_sweep(config: dict, out) -> dict:
     }
     fig_dir = run.path / "figures"
     vl = {f"tau_c {n}": float(tc[i]) for i, n in enumerate(sets)}
+    curves = [  # (series of a sweep, y label, title, file, log y, critical-delay markers)
+        (lambda sw: sw["tracking"].mean(axis=1), "mean normalised ISE",
+         "Tracking error against the delay", "tracking_vs_tau", True, vl),
+        (lambda sw: sw["abscissa"], "spectral abscissa [1/s]",
+         "Exact stability against the delay", "abscissa_vs_tau", False, vl),
+        (lambda sw: sw["theorem1_horizon"], "Theorem 1 horizon [s]",
+         "Theorem 1 (eq. 23) horizon", "theorem1_horizon_vs_tau", True, None),
+    ]  # fmt: skip
     figs = [
         plotting.curves(
             taus,
-            {n: sw["tracking"].mean(axis=1) for n, sw in sweeps.items()},
+            {n: series(sw) for n, sw in sweeps.items()},
             "tau [s]",
-            "mean normalised ISE",
-            "Tracking error against the delay",
-            fig_dir / "tracking_vs_tau.png",
-            logy=True,
-            vlines=vl,
-        ),
-        plotting.curves(
-            taus,
-            {n: sw["abscissa"] for n, sw in sweeps.items()},
-            "tau [s]",
-            "spectral abscissa [1/s]",
-            "Exact stability against the delay",
-            fig_dir / "abscissa_vs_tau.png",
-            vlines=vl,
-        ),
-        plotting.curves(
-            taus,
-            {n: sw["theorem1_horizon"] for n, sw in sweeps.items()},
-            "tau [s]",
-            "Theorem 1 horizon [s]",
-            "Theorem 1 (eq. 23) horizon",
-            fig_dir / "theorem1_horizon_vs_tau.png",
-            logy=True,
-        ),
+            ylabel,
+            title,
+            fig_dir / f"{name}.png",
+            logy=logy,
+            vlines=marks,
+        )
+        for series, ylabel, title, name, logy, marks in curves
+    ] + [
         plotting.gain_chart_plot(
             s["map_kp"],
             s["map_kv"],
@@ -456,7 +453,7 @@ def run_sweep(config: dict, out) -> dict:
         f"{g['points']} grid points stable."
     )
     if s["reoptimize"]:
-        rt = _delay_grid(max(s["tau_min"], 1e-3), s["tau_max"], s["reoptimize"])
+        rt = np.linspace(max(s["tau_min"], 1e-3), s["tau_max"], s["reoptimize"])
         # warm start from the learned gains when the sweep has them, else from eq. (19)
         start = "learned" if "learned" in sets else "eq. (19)"
         init = sets[start]
@@ -554,7 +551,7 @@ def run_compare(config: dict, out) -> dict:
             return out
 
         evals[ref] = run.stage(f"evaluate_{_slug(ref)}", compute)
-    taus = _delay_grid(0.0, c["sweep_tau_max"], c["sweep_num"])
+    taus = np.linspace(0.0, c["sweep_tau_max"], c["sweep_num"])
     sweeps = {n: _chunked_sweep(run, train, g, taus, len(taus), _slug(n)) for n, g in sets.items()}
     tc = run.stage(
         "critical_delays", lambda: {"tau_c": critical_delays(train, _stack(list(sets.values())))}
@@ -570,13 +567,7 @@ def run_compare(config: dict, out) -> dict:
         "tau": p["tau"],
         "trained_on": trained,
         "gains": {s: _json_gains(g) for s, g in sets.items()},
-        "optimizer": {
-            "steps": int(learned["steps"]),
-            "stopped": str(learned["stopped"]),
-            "seconds": float(learned["seconds"]),
-            "initial_loss": float(learned["losses"][0]),
-            "best_loss": float(learned["best_loss"]),
-        },
+        "optimizer": _optimizer_summary(learned),
         "references": {
             ref: {
                 s: {k: np.asarray(m[k]).tolist() for k in (*PER_JOINT, *LOOP_WIDE, "failed")}
@@ -643,10 +634,8 @@ def run_compare(config: dict, out) -> dict:
     )
 
     sec = Section("compare", f"Learned vs eq. (19) gains at tau = {p['tau']} s")
-    opt = metrics["optimizer"]
     sec.findings.append(
-        f"Training on '{trained}': loss {opt['initial_loss']:.4g} -> {opt['best_loss']:.4g} in "
-        f"{opt['steps']} adam steps ({opt['stopped']}, {opt['seconds']:.1f} s)."
+        _training_finding(metrics["optimizer"], trained)
         + _step_check(config, train, per_ref.get(trained), trained)
     )
     better = [r for r, v in ratio.items() if v < 1]

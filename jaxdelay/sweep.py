@@ -19,6 +19,7 @@ from jax.sharding import Mesh, NamedSharding, PartitionSpec
 from jaxdelay.design import (
     PDDesign,
     from_design_variables,
+    gain_arrays,
     to_design_variables,
     with_max_delay,
 )
@@ -26,6 +27,7 @@ from jaxdelay.linearize import linearize
 from jaxdelay.optimize import ScanResult, minimize_scan
 from jaxdelay.stability import critical_delay
 from jaxdelay.stability.charts import GainChart, gain_chart
+from jaxdelay.stability.validate import check_grid
 
 __all__ = [
     "batch_sharding",
@@ -70,12 +72,7 @@ def to_host(tree, size: int):
 
 
 def _check_taus(taus) -> np.ndarray:
-    t = np.asarray(taus, dtype=float).reshape(-1)
-    if t.size == 0:
-        raise ValueError("taus must hold at least one delay; got an empty grid")
-    if not np.all(np.isfinite(t) & (t >= 0)):
-        raise ValueError(f"taus must be finite delays >= 0 [s]; got min {np.min(t)!r}")
-    return t
+    return np.asarray(check_grid("taus", taus, nonnegative=True))
 
 
 def batched(fn, sharding: NamedSharding | None):
@@ -154,8 +151,7 @@ def reoptimize_per_delay(
     """
     t = _check_taus(taus)
     design = with_max_delay(design, float(t.max()))
-    init = {k: jnp.broadcast_to(jnp.asarray(initial[k], float), (design.n,)) for k in ("Kp", "Kv")}
-    start = to_design_variables(init, parametrization)
+    start = to_design_variables(gain_arrays(initial, design.n), parametrization)
     sharding = batch_sharding() if shard else None
     placed, size = shard_batch(t, sharding)
 

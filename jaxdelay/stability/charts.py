@@ -36,7 +36,7 @@ from jax import Array
 
 from jaxdelay.stability.spectrum import DEFAULT_N, spectral_abscissa
 from jaxdelay.stability.theorem1 import theorem1
-from jaxdelay.stability.validate import check_delay, check_positive, check_system
+from jaxdelay.stability.validate import check_delay, check_grid, check_positive, check_system
 
 __all__ = [
     "GainChart",
@@ -47,18 +47,6 @@ __all__ = [
     "tau_chart",
     "theorem1_chart",
 ]
-
-
-def _check_grid(name: str, values, nonnegative: bool = False) -> Array:
-    arr = jnp.asarray(values, dtype=jnp.result_type(float))
-    if arr.ndim != 1 or arr.shape[0] < 1:
-        raise ValueError(f"{name} must be a non-empty 1-D grid; got shape {arr.shape}")
-    a = np.asarray(arr)
-    if not np.all(np.isfinite(a)):
-        raise ValueError(f"{name} must have only finite entries")
-    if nonnegative and np.any(a < 0):
-        raise ValueError(f"{name} must be >= 0 everywhere (delays in seconds); got min {a.min()}")
-    return arr
 
 
 def _check_N(N) -> int:
@@ -102,7 +90,7 @@ def tau_chart(A0: Array, A1: Array, taus, *, N: int = DEFAULT_N) -> TauChart:
         :class:`TauChart`.
     """
     A0, A1 = check_system(A0, A1)
-    taus = _check_grid("taus", taus, nonnegative=True)
+    taus = check_grid("taus", taus, nonnegative=True)
     N = _check_N(N)
     return TauChart(taus, _tau_chart(A0, A1, taus, N), N)
 
@@ -151,8 +139,8 @@ def gain_chart(
     """
     if not callable(system):
         raise ValueError(f"system must be a callable (Kp, Kv) -> (A0, A1); got {system!r}")
-    Kp = _check_grid("Kp", Kp)
-    Kv = _check_grid("Kv", Kv)
+    Kp = check_grid("Kp", Kp)
+    Kv = check_grid("Kv", Kv)
     tau = check_delay(tau)
     N = _check_N(N)
     shapes = jax.eval_shape(system, Kp[0], Kv[0])
@@ -223,7 +211,7 @@ def theorem1_chart(
         N: Chebyshev degree (static).  chart: a precomputed :func:`tau_chart` on ``taus``.
     """
     A0, A1 = check_system(A0, A1)
-    taus = _check_grid("taus", taus, nonnegative=True)
+    taus = check_grid("taus", taus, nonnegative=True)
     alpha = check_positive(alpha, "alpha")
     beta = check_positive(beta, "beta")
     if variant not in ("theorem", "proof"):
@@ -274,7 +262,7 @@ def chart_critical_delay(
         on the whole grid, ``nan`` if the abscissa is NaN at the bracketing points.
     """
     A0, A1 = check_system(A0, A1)
-    taus = _check_grid("taus", taus, nonnegative=True)
+    taus = check_grid("taus", taus, nonnegative=True)
     if taus.shape[0] > 1 and not bool(jnp.all(jnp.diff(taus) > 0)):
         raise ValueError("taus must be strictly increasing")
     if chart is None:

@@ -68,6 +68,19 @@ def check_delay(tau, name: str = "tau") -> jax.Array:
     return jnp.asarray(tau, dtype=jnp.result_type(float))
 
 
+def check_grid(name: str, values, nonnegative: bool = False) -> jax.Array:
+    """Check a non-empty 1-D grid of finite values (``nonnegative``: delays, all >= 0)."""
+    arr = jnp.asarray(values, dtype=jnp.result_type(float))
+    if arr.ndim != 1 or arr.shape[0] < 1:
+        raise ValueError(f"{name} must be a non-empty 1-D grid; got shape {arr.shape}")
+    a = np.asarray(arr)
+    if not np.all(np.isfinite(a)):
+        raise ValueError(f"{name} must have only finite entries")
+    if nonnegative and np.any(a < 0):
+        raise ValueError(f"{name} must be >= 0 everywhere (delays in seconds); got min {a.min()}")
+    return arr
+
+
 def check_positive(x, name: str) -> jax.Array:
     """Check a real scalar is finite and > 0."""
     if np.ndim(x) != 0:
