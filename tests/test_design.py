@@ -9,6 +9,7 @@ import pytest
 from jaxdelay.design import learn_pd_gains, pd_design
 from jaxdelay.linearize import linearize
 from jaxdelay.model import DCMotors, OpenChain, Plant, paper_motors
+from jaxdelay.optimize import minimize
 from jaxdelay.reference import JointStep
 from jaxdelay.stability import spectral_abscissa
 
@@ -33,10 +34,37 @@ def _design(plant, **kw):
     return pd_design(plant, ref, 0.05, 1.0, 2e-3, 0.01, x0=jnp.zeros(2), **kw)
 
 
-def test_learning_reduces_tracking_loss_and_keeps_gains_positive(slide):
+@pytest.fixture(scope="module")
+def kp_grid(slide):
+    """Brute force, independent of any gradient: the PD loss with Kv = 0 on a dense grid of the
+    bandwidth Kp / (N_v C_E) in [1, 80] rad/s (2.2 % spacing); ``(bandwidths, losses)``."""
+    design, unit = _design(slide), slide.motors.back_emf_gain()
+    bw = np.geomspace(1.0, 80.0, 200)
+    loss = jax.jit(jax.vmap(lambda b: design.loss({"Kp": b * unit, "Kv": 0.0 * unit})))
+    return bw, np.asarray(loss(jnp.asarray(bw)[:, None]))
+
+
+def test_adam_finds_the_grid_optimum_of_the_bandwidth(slide, kp_grid):
+    """With tau = 0.05 s the loop has an interior optimum bandwidth (a larger Kp rings)."""
+    bw, losses = kp_grid
+    i = int(np.argmin(losses))
+    assert 0 < i < len(bw) - 1  # interior, not at the grid's edge
+    design, unit = _design(slide), slide.motors.back_emf_gain()
+    res = minimize(
+        lambda p: design.loss({"Kp": p["bw"] * unit, "Kv": 0.0 * unit}),
+        {"bw": jnp.asarray([2.0])},
+        learning_rate=0.2,
+        max_steps=100,
+        patience=15,
+        rtol=1e-6,
+        progress=False,
+    )
+    np.testing.assert_allclose(float(res.params["bw"][0]), bw[i], rtol=0.05)
+    np.testing.assert_allclose(res.best_loss, losses[i], rtol=2e-3)
+
+
+def test_learning_reduces_tracking_loss_and_keeps_gains_positive(slide, kp_grid):
     design = _design(slide)
-    # without delay a larger Kp is always better; with tau = 0.05 s the loop has an optimum
-    # bandwidth below ~1/tau, so the learned Kp / (N_v C_E) must land between 1 and 1/tau
     res = learn_pd_gains(
         design,
         {"Kp": [1.0], "Kv": [1e-3]},
@@ -46,9 +74,9 @@ def test_learning_reduces_tracking_loss_and_keeps_gains_positive(slide):
         progress=False,
     )
     assert res.best_loss < 0.5 * float(res.losses[0])
-    bandwidth = float(res.params["Kp"][0] / slide.motors.back_emf_gain()[0])
-    assert 1.0 < bandwidth < 1 / 0.05
-    assert np.all(np.asarray(res.params["Kv"]) > 0)
+    # learning Kp and Kv together does at least as well as the best Kv = 0 PD of the grid
+    assert res.best_loss <= 1.001 * float(np.min(kp_grid[1]))
+    assert np.all(np.asarray(res.params["Kp"]) > 0) and np.all(np.asarray(res.params["Kv"]) > 0)
 
 
 def _fd(f, gains, key, h=1e-5):
