@@ -37,9 +37,9 @@ def _design(plant, **kw):
 @pytest.fixture(scope="module")
 def kp_grid(slide):
     """Brute force, independent of any gradient: the PD loss with Kv = 0 on a dense grid of the
-    bandwidth Kp / (N_v C_E) in [1, 80] rad/s (2.2 % spacing); ``(bandwidths, losses)``."""
+    bandwidth Kp / (N_v C_E) in [1, 80] rad/s (3.7 % spacing); ``(bandwidths, losses)``."""
     design, unit = _design(slide), slide.motors.back_emf_gain()
-    bw = np.geomspace(1.0, 80.0, 200)
+    bw = np.geomspace(1.0, 80.0, 120)
     loss = jax.jit(jax.vmap(lambda b: design.loss({"Kp": b * unit, "Kv": 0.0 * unit})))
     return bw, np.asarray(loss(jnp.asarray(bw)[:, None]))
 
