@@ -116,6 +116,9 @@ def test_bad_sweep_input_names_the_parameter(design):
 
 
 def test_sharded_sweep_matches_single_device_on_a_forced_four_device_mesh():
+    """Four forced CPU devices. XLA's multi-device CPU runtime hung (no progress, no error) once
+    in about six runs on a loaded 2-core machine, and always with 2 forced devices, although the
+    program has no collectives; a run that exceeds its timeout is retried once."""
     script = SLIDE + textwrap.dedent("""
         import jax, jax.numpy as jnp, numpy as np
         jax.config.update("jax_enable_x64", True)
@@ -141,7 +144,13 @@ def test_sharded_sweep_matches_single_device_on_a_forced_four_device_mesh():
         "XLA_FLAGS": "--xla_force_host_platform_device_count=4",
         "JAX_PLATFORMS": "cpu",
     }
-    r = subprocess.run(
-        [sys.executable, "-c", script], env=env, capture_output=True, text=True, timeout=600
-    )
+    for attempt in range(2):
+        try:
+            r = subprocess.run(
+                [sys.executable, "-c", script], env=env, capture_output=True, text=True, timeout=240
+            )
+            break
+        except subprocess.TimeoutExpired:
+            if attempt == 1:
+                raise
     assert "SHARDED-OK" in r.stdout, r.stderr[-3000:]
