@@ -4,9 +4,12 @@ from __future__ import annotations
 
 import equinox as eqx
 import jax
+import jax.numpy as jnp
 import numpy as np
 
-__all__ = ["RESULTS", "Solution", "SolverFailedError"]
+from .rodas4 import dense_output
+
+__all__ = ["RESULTS", "DenseSolution", "Solution", "SolverFailedError"]
 
 
 class RESULTS:
@@ -18,6 +21,10 @@ class RESULTS:
     - ``DELAY_OUT_OF_RANGE = 2``: the (traced) delay was negative or larger than
       ``max_delay``; it was clipped to ``[0, max_delay]``, so the trajectory is the
       solution for the clipped delay, not the requested one.
+    - ``HISTORY_OVERFLOW = 4`` (adaptive steps): a delayed state older than the stored
+      window of ``history_steps`` steps was needed; raise ``history_steps``.
+    - ``MAX_STEPS_REACHED = 8`` (adaptive steps): ``max_steps`` step attempts did not reach
+      ``t1``; the solution is valid up to the last accepted step.
 
     Flags combine with bitwise or, e.g. ``3`` = both.
     """
@@ -25,6 +32,8 @@ class RESULTS:
     SUCCESSFUL = 0
     DIVERGED = 1
     DELAY_OUT_OF_RANGE = 2
+    HISTORY_OVERFLOW = 4
+    MAX_STEPS_REACHED = 8
 
     @staticmethod
     def describe(code: int) -> str:
@@ -37,6 +46,10 @@ class RESULTS:
             parts.append("diverged (non-finite state)")
         if code & RESULTS.DELAY_OUT_OF_RANGE:
             parts.append("delay outside [0, max_delay] (clipped)")
+        if code & RESULTS.HISTORY_OVERFLOW:
+            parts.append("delayed state older than the stored history (raise history_steps)")
+        if code & RESULTS.MAX_STEPS_REACHED:
+            parts.append("max_steps reached before t1 (raise max_steps or loosen rtol)")
         return ", ".join(parts)
 
 
@@ -44,17 +57,57 @@ class SolverFailedError(RuntimeError):
     """Raised on the host by :meth:`Solution.raise_if_failed`."""
 
 
-class Solution(eqx.Module):
-    """Trajectory of a fixed-step DDE solve on the grid ``t0 + k h``, ``k = 0..N``.
+class DenseSolution(eqx.Module):
+    """The accepted steps of an adaptive solve with their dense output (Rodas4's extension).
 
     Attributes:
-        ts: grid times, shape ``(N+1,)`` (time units of the vector field).
-        xs: states on the grid, shape ``(N+1, n)``; ``xs[0]`` is ``history(t0)``.
+        t_start, h: ``(S,)`` start and size of each step (``S = max_steps``; ``t_start`` is
+            ``inf`` past ``num_steps``).
+        x0, x1, k1, k2: ``(S, n)`` the dense-output vectors of each step.
+        num_steps: int32, number of accepted steps.
+    """
+
+    t_start: jax.Array
+    h: jax.Array
+    x0: jax.Array
+    x1: jax.Array
+    k1: jax.Array
+    k2: jax.Array
+    num_steps: jax.Array
+
+    def evaluate(self, t) -> jax.Array:
+        """x(t) for times ``t`` of any shape inside the solved interval -> ``t.shape + (n,)``.
+
+        Order-3 accurate between steps and exact (the step values) on them; differentiable in
+        ``t`` and in everything the solve depends on.
+        """
+        t = jnp.asarray(t, self.x0.dtype)
+        flat = t.reshape(-1)
+        last = jnp.maximum(self.num_steps - 1, 0)
+        idx = jnp.clip(jnp.searchsorted(self.t_start, flat, side="right") - 1, 0, last)
+        theta = jnp.clip((flat - self.t_start[idx]) / self.h[idx], 0.0, 1.0)[:, None]
+        x = dense_output(theta, self.x0[idx], self.x1[idx], self.k1[idx], self.k2[idx])
+        return x.reshape(*t.shape, self.x0.shape[-1])
+
+
+class Solution(eqx.Module):
+    """Trajectory of a DDE solve.
+
+    Attributes:
+        ts: output times, shape ``(K,)`` (time units of the vector field). Fixed steps: the
+            grid ``t0 + k h``, ``k = 0..N``. Adaptive steps: the ``saveat`` times, or (without
+            ``saveat``) ``t0`` and the end of every accepted step, padded to ``max_steps + 1``
+            by repeating the final point (so ``ts[-1]``, ``xs[-1]`` are always the last state).
+        xs: states at ``ts``, shape ``(K, n)``; ``xs[0]`` is ``history(t0)``.
         result: int32 bit flags, see :class:`RESULTS` (``0`` = success).
-        divergence_time: first grid time at which a state was non-finite; ``inf`` if
-            never (always finite or ``inf``, never NaN).
+        divergence_time: first time at which a state was non-finite (or the adaptive step
+            size collapsed); ``inf`` if never (always finite or ``inf``, never NaN).
         tau: the delay used (after clipping to ``[0, max_delay]``).
-        dt: the step actually taken, ``(t1 - t0) / N`` with ``N = ceil((t1 - t0)/dt)``.
+        dt: the step actually taken, ``(t1 - t0) / N`` with ``N = ceil((t1 - t0)/dt)``;
+            ``None`` for adaptive steps.
+        num_steps, num_rejected: accepted and rejected steps (int32).
+        dense: adaptive steps only: :class:`DenseSolution`, ``x(t)`` at any time by
+            ``sol.dense.evaluate(t)``; ``None`` for fixed steps.
 
     Under ``jax.vmap`` every field gains the batch axes in front.
     """
@@ -64,7 +117,10 @@ class Solution(eqx.Module):
     result: jax.Array
     divergence_time: jax.Array
     tau: jax.Array
-    dt: float = eqx.field(static=True)
+    num_steps: jax.Array
+    num_rejected: jax.Array
+    dense: DenseSolution | None = None
+    dt: float | None = eqx.field(static=True, default=None)
 
     @property
     def succeeded(self) -> jax.Array:

@@ -1,4 +1,8 @@
-"""Fixed-step solver for ``x'(t) = f(t, x(t), x(t - tau), args)`` as one compiled scan."""
+"""``solve_dde``: ``x'(t) = f(t, x(t), x(t - tau), args)`` by fixed steps or adaptive Rodas4.
+
+Fixed steps (``dt`` given): one compiled ``lax.scan`` over a ring-buffer history (RK4 or ROS2).
+Adaptive steps (``dt=None``, tolerances ``rtol``, ``atol``): :mod:`jaxdelay.solver.adaptive`.
+"""
 
 from __future__ import annotations
 
@@ -11,12 +15,13 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from .adaptive import adaptive_solve
 from .history import ConstantHistory, RingHistory
 from .rk4 import RK4
 from .ros2 import ROS2
 from .solution import RESULTS, Solution
 from .stepper import AbstractStepper
-from .validate import check_inputs
+from .validate import check_adaptive_options, check_inputs
 
 __all__ = ["solve_dde", "METHODS"]
 
@@ -112,7 +117,51 @@ def _solve(
         result=result.astype(jnp.int32),
         divergence_time=t_div,
         tau=tau_c,
+        num_steps=jnp.asarray(n_steps, jnp.int32),
+        num_rejected=jnp.asarray(0, jnp.int32),
         dt=h,
+    )
+
+
+@eqx.filter_jit
+def _solve_adaptive(
+    vector_field, past, tau, args, rtol, atol, jump_times, saveat, dt0, *, t0, t1, max_steps,
+    history_steps, max_delay,
+):
+    dtype = tau.dtype
+    if max_delay is None:
+        tau_ok, tau_c = tau >= 0.0, jnp.maximum(tau, 0.0)
+    else:
+        tau_ok = (tau >= 0.0) & (tau <= max_delay)
+        tau_c = jnp.clip(tau, 0.0, max_delay)
+    out = adaptive_solve(
+        vector_field, past, tau_c, args, t0=t0, t1=t1, rtol=rtol, atol=atol,
+        jump_times=jump_times, max_steps=max_steps, history_steps=history_steps, dt0=dt0,
+    )
+    dense = out.dense
+    if saveat is None:
+        # t0, then the end of every accepted step; padding repeats the final point
+        k = jnp.arange(max_steps)
+        done = k < dense.num_steps
+        ts = jnp.concatenate(
+            [jnp.asarray([t0], dtype), jnp.where(done, dense.t_start + dense.h, out.t_final)]
+        )
+        xs = jnp.concatenate(
+            [dense.x0[:1], jnp.where(done[:, None], dense.x1, out.x_final[None, :])]
+        )
+    else:
+        ts = saveat
+        xs = dense.evaluate(saveat)
+    result = out.result | jnp.where(tau_ok, 0, RESULTS.DELAY_OUT_OF_RANGE)
+    return Solution(
+        ts=ts,
+        xs=xs,
+        result=result.astype(jnp.int32),
+        divergence_time=out.divergence_time,
+        tau=tau_c,
+        num_steps=dense.num_steps,
+        num_rejected=out.num_rejected,
+        dense=dense,
     )
 
 
@@ -121,15 +170,33 @@ def solve_dde(
     history: jax.Array | Callable[[Any], jax.Array],
     tau: float | jax.Array,
     t1: float,
-    dt: float,
+    dt: float | None = None,
     *,
     args: Any = None,
-    method: str = "rk4",
+    method: str | AbstractStepper | None = None,
+    rtol: float | None = None,
+    atol: float | jax.Array | None = None,
+    saveat=None,
+    jump_times=(),
+    max_steps: int = 4096,
+    history_steps: int = 512,
+    dt0: float | None = None,
     t0: float = 0.0,
     max_delay: float | None = None,
     checkpoint_every: int | None = None,
 ) -> Solution:
-    """Solve ``x'(t) = f(t, x(t), x(t - tau), args)`` on ``[t0, t1]`` with a fixed step.
+    """Solve ``x'(t) = f(t, x(t), x(t - tau), args)`` on ``[t0, t1]``.
+
+    Two paths:
+
+    - **adaptive** (``dt=None``, the default): Rodas4, an L-stable, stiffly accurate Rosenbrock
+      pair of order 4(3) with error control (``rtol``, ``atol``; defaults ``1e-6``, ``1e-9``),
+      steps cut to land on every breakpoint (``t0 + k tau``, the ``jump_times`` and their
+      propagation ``t_j + k tau``) and to ``h <= tau``, and a dense output that is the delayed
+      state's history. See :mod:`jaxdelay.solver.adaptive`. Output at ``saveat`` (an array of
+      times in ``[t0, t1]``) or at the steps taken; ``sol.dense.evaluate(t)`` anywhere.
+    - **fixed step** (``dt`` given): ``method`` ``"rk4"`` (default) or ``"ros2"`` on the grid
+      ``t0 + k h``; first order at a jump of the vector field that falls between grid points.
 
     Args:
         vector_field: ``f(t, x, x_delayed, args) -> dx/dt``; ``t`` scalar, ``x`` and
@@ -141,13 +208,23 @@ def solve_dde(
             interpolant of the stored steps (cubic Hermite for RK4, linear for ROS2, see
             :mod:`jaxdelay.solver.history`), so the solution is differentiable in ``tau``.
         t1: final time (static Python float, ``> t0``).
-        dt: requested step (static, ``> 0``). The step used is ``h = (t1 - t0) / N`` with
-            ``N = ceil((t1 - t0) / dt)``, so that ``t1`` is on the grid.
+        dt: fixed step (static, ``> 0``), or ``None`` for adaptive steps. The step used is
+            ``h = (t1 - t0) / N`` with ``N = ceil((t1 - t0) / dt)``, so that ``t1`` is on the
+            grid.
         args: pytree passed to ``vector_field`` (may be traced / vmapped / differentiated).
-        method: ``"rk4"`` (explicit, order 4) or ``"ros2"`` (Rosenbrock, L-stable, order
-            2, for stiff problems), or a stepper instance such as ``ROS2(jacobian=J)``
-            (a frozen Jacobian: much cheaper steps and gradients). See :class:`RK4`,
-            :class:`ROS2`.
+        method: fixed steps: ``"rk4"`` (explicit, order 4; the default) or ``"ros2"``
+            (Rosenbrock, L-stable, order 2, for stiff problems), or a stepper instance such as
+            ``ROS2(jacobian=J)`` (a frozen Jacobian). Adaptive steps: ``None`` or ``"rodas4"``.
+        rtol, atol: adaptive steps: relative and absolute tolerances of the local error
+            (``atol`` a scalar or one per state component, in the state's units; may be traced).
+        saveat: adaptive steps: ``(K,)`` output times in ``[t0, t1]`` (may be traced); default:
+            the steps taken.
+        jump_times: times where ``f`` jumps in ``t`` (a step reference): the solver steps onto
+            them (evaluating the left limit just before) and onto ``t_j + k tau``.
+        max_steps: adaptive steps: bound on step attempts (static); it sizes the output.
+        history_steps: adaptive steps: accepted steps kept for delayed values (static); a
+            delayed state older than that window fails with ``RESULTS.HISTORY_OVERFLOW``.
+        dt0: adaptive steps: first step size; default from Hairer & Wanner's heuristic.
         t0: initial time (static Python float).
         max_delay: static Python float ``>= tau``; fixes the history buffer size
             ``ceil(max_delay / h) + 3``. Defaults to ``tau`` when ``tau`` is concrete; it
@@ -178,6 +255,29 @@ def solve_dde(
     t0, t1, dt, max_delay, n, dtype = check_inputs(
         vector_field, history, tau, t1, dt, args, method, t0, max_delay, METHODS
     )
+    past = history if callable(history) else ConstantHistory(jnp.asarray(history, dtype))
+    if dt is None:
+        rtol, atol = check_adaptive_options(
+            rtol, atol, saveat, jump_times, max_steps, history_steps, dt0, t0, t1
+        )
+        return _solve_adaptive(
+            vector_field,
+            past,
+            jnp.asarray(tau, dtype),
+            _floats_to_arrays(args),
+            jnp.asarray(rtol, dtype),
+            jnp.asarray(atol, dtype),
+            jnp.asarray(jump_times, dtype).reshape(-1),
+            None if saveat is None else jnp.asarray(saveat, dtype),
+            None if dt0 is None else jnp.asarray(dt0, dtype),
+            t0=t0,
+            t1=t1,
+            max_steps=max_steps,
+            history_steps=history_steps,
+            max_delay=max_delay,
+        )
+    if rtol is not None or atol is not None or saveat is not None:
+        raise ValueError("rtol, atol and saveat are for adaptive steps: leave dt=None to use them.")
     if checkpoint_every is not None and (
         not isinstance(checkpoint_every, int | np.integer) or checkpoint_every < 1
     ):
@@ -190,9 +290,8 @@ def solve_dde(
     segment = checkpoint_every or max(1, math.ceil(math.sqrt(n_steps * buffer_size)))
     segment = min(segment, n_steps)
 
-    past = history if callable(history) else ConstantHistory(jnp.asarray(history, dtype))
     return _solve(
-        method if isinstance(method, AbstractStepper) else METHODS[method](),
+        method if isinstance(method, AbstractStepper) else METHODS[method or "rk4"](),
         vector_field,
         past,
         jnp.asarray(tau, dtype),

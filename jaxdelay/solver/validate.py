@@ -11,7 +11,7 @@ import numpy as np
 
 from .stepper import AbstractStepper
 
-__all__ = ["is_concrete", "check_inputs"]
+__all__ = ["is_concrete", "check_adaptive_options", "check_inputs"]
 
 
 def is_concrete(x) -> bool:
@@ -51,7 +51,14 @@ def check_inputs(
     Raises:
         ValueError: naming the offending argument (see :func:`solve_dde`).
     """
-    if not isinstance(method, AbstractStepper) and method not in methods:
+    adaptive = dt is None
+    if adaptive:
+        if method not in (None, "rodas4"):
+            raise ValueError(
+                f"method={method!r} is a fixed-step method: give dt, or leave method=None "
+                "(adaptive Rodas4, error-controlled by rtol and atol)."
+            )
+    elif method is not None and not isinstance(method, AbstractStepper) and method not in methods:
         raise ValueError(
             f"method must be one of {sorted(methods)} or a stepper instance, got {method!r}."
         )
@@ -59,9 +66,10 @@ def check_inputs(
         raise ValueError("vector_field must be callable f(t, x, x_delayed, args).")
     t0 = _static_float(t0, "t0")
     t1 = _static_float(t1, "t1")
-    dt = _static_float(dt, "dt")
-    if dt <= 0.0:
-        raise ValueError(f"dt must be > 0, got {dt}.")
+    if not adaptive:
+        dt = _static_float(dt, "dt")
+        if dt <= 0.0:
+            raise ValueError(f"dt must be > 0, got {dt}.")
     if t1 <= t0:
         raise ValueError(f"t1 must be > t0 (t0={t0}), got t1={t1}.")
 
@@ -77,7 +85,9 @@ def check_inputs(
             raise ValueError(f"tau must be finite, got {tau_val}.")
         if tau_val < 0.0:
             raise ValueError(f"tau must be >= 0, got {tau_val}.")
-    if max_delay is None:
+    if max_delay is None and adaptive:
+        pass  # the adaptive history is sized in steps (history_steps), not by the delay
+    elif max_delay is None:
         if not tau_concrete:
             raise ValueError(
                 "max_delay is required when tau is traced (under jit/vmap/grad): it fixes "
@@ -104,7 +114,7 @@ def check_inputs(
         n = out.shape[0]
         dtype = jnp.result_type(out.dtype, float)
         probe = []
-        for s in (t0, t0 - max_delay):
+        for s in (t0, t0 - (max_delay or 0.0)):
             value = history(jnp.asarray(s, float))
             if is_concrete(value):
                 probe.append((s, np.asarray(value)))
@@ -135,3 +145,36 @@ def check_inputs(
             f"{getattr(out, 'shape', type(out))}."
         )
     return t0, t1, dt, max_delay, n, dtype
+
+
+def check_adaptive_options(rtol, atol, saveat, jump_times, max_steps, history_steps, dt0, t0, t1):
+    """Validate the adaptive-step options of :func:`solve_dde`; return ``(rtol, atol)``."""
+    rtol = 1e-6 if rtol is None else rtol
+    atol = 1e-9 if atol is None else atol
+    for name, value in (("rtol", rtol), ("atol", atol)):
+        if is_concrete(value):
+            arr = np.asarray(value, dtype=float)
+            if not np.all(np.isfinite(arr)) or np.any(arr < 0.0):
+                raise ValueError(f"{name} must be finite and >= 0, got {value!r}.")
+            if name == "rtol" and arr.shape != ():
+                raise ValueError(f"rtol must be a scalar, got shape {arr.shape}.")
+    if is_concrete(rtol) and is_concrete(atol):
+        if float(np.asarray(rtol)) == 0.0 and np.any(np.asarray(atol) == 0.0):
+            raise ValueError("rtol and atol cannot both be 0 (no error would be accepted).")
+    for name, value, low in (("max_steps", max_steps, 1), ("history_steps", history_steps, 2)):
+        if not isinstance(value, int | np.integer) or isinstance(value, bool) or value < low:
+            raise ValueError(f"{name} must be an int >= {low}, got {value!r}.")
+    if dt0 is not None:
+        value = _static_float(dt0, "dt0")
+        if value <= 0.0:
+            raise ValueError(f"dt0 must be > 0, got {value}.")
+    if saveat is not None:
+        if jnp.ndim(saveat) != 1 or jnp.shape(saveat)[0] < 1:
+            raise ValueError(f"saveat must be a 1-D array of times, got shape {jnp.shape(saveat)}.")
+        if is_concrete(saveat):
+            ts = np.asarray(saveat, dtype=float)
+            if ts.min() < t0 or ts.max() > t1 or not np.all(np.isfinite(ts)):
+                raise ValueError(f"saveat times must lie in [t0, t1] = [{t0}, {t1}].")
+    if jnp.ndim(jump_times) > 1:
+        raise ValueError(f"jump_times must be a 1-D array, got shape {jnp.shape(jump_times)}.")
+    return rtol, atol

@@ -1,0 +1,301 @@
+r"""Adaptive, error-controlled Rodas4 for ``x'(t) = f(t, x(t), x(t - tau), args)``.
+
+One ``equinox.internal.while_loop`` (checkpointed, so reverse-mode differentiable with memory
+bounded by its checkpoints) over attempted steps:
+
+1. **Step size.** The proposal ``h`` is cut to land exactly on the next *breakpoint* and on
+   ``t1``, and to ``h <= tau`` when ``tau > 0`` (so every delayed state comes from a completed
+   step: no extrapolation, no iteration).
+2. **Breakpoints** (where the solution loses smoothness): the declared jump times ``t_j`` of the
+   vector field in ``t`` (a step reference) and ``t0``, propagated to ``t_j + k tau`` for
+   ``k = 0 .. order`` (a jump in ``x^{(m)}`` at ``t_j`` becomes one in ``x^{(m+1)}`` at
+   ``t_j + tau``; after ``order`` delays it is below the method's order). A step that ends on a
+   declared jump evaluates its ``c = 1`` stages at the left limit of the jump time.
+3. **Step.** Rodas4 (:mod:`jaxdelay.solver.rodas4`) with the exact Jacobian ``df/dx`` (plus
+   ``df/dx_delayed`` when ``tau == 0``: then the problem is the ODE ``x' = f(t, x, x)``), the
+   time derivative ``f_t`` through the history, and the delayed state read from the dense history
+   (:mod:`jaxdelay.solver.step_history`).
+4. **Control.** Weighted RMS norm of the error estimate,
+   ``err = rms(U_6 / (atol + rtol max(|x|, |x_new|)))``; accept if ``err <= 1``; new size by the
+   PI controller of Gustafsson (exponents ``0.7 / 4`` and ``0.4 / 4``), safety 0.9, factor in
+   ``[0.2, 6]`` (at most 1 after a rejection). Gradients are not taken through the step-size
+   choice (it is ``stop_gradient``-ed): the gradient is that of the discrete solution on the
+   accepted steps, as in diffrax's discretise-then-optimise adjoint.
+
+Every accepted step's dense output is written to output buffers (``max_steps`` long), from
+which :class:`jaxdelay.solver.Solution` evaluates the solution at any time.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import equinox as eqx
+import equinox.internal as eqxi
+import jax
+import jax.numpy as jnp
+
+from .rodas4 import RODAS4, RosenbrockTableau, rosenbrock_step
+from .solution import RESULTS, DenseSolution
+from .step_history import StepHistory
+
+__all__ = ["adaptive_solve", "breakpoints"]
+
+_SAFETY = 0.9
+_FACTOR_MIN = 0.2
+_FACTOR_MAX = 6.0
+_PI_BETA1 = 0.7
+_PI_BETA2 = 0.4
+
+
+def breakpoints(t0, t1, tau, jump_times, order: int):
+    """Sorted breakpoints ``t_j + k tau`` (``k = 0..order``) in ``(t0, t1]`` plus ``t1``.
+
+    Returns ``(times, is_jump)``: ``(B,)`` times (``inf`` where outside ``(t0, t1]``) and
+    whether each is a declared jump of ``f`` in ``t`` (``k = 0``).
+    """
+    dtype = jnp.result_type(tau)
+    jumps = jnp.asarray(jump_times, dtype).reshape(-1)
+    starts = jnp.concatenate([jnp.asarray([t0], dtype), jumps])
+    k = jnp.arange(order + 1, dtype=dtype)
+    times = starts[:, None] + k[None, :] * tau
+    is_jump = jnp.zeros_like(times, dtype=bool).at[1:, 0].set(True)
+    times, is_jump = times.reshape(-1), is_jump.reshape(-1)
+    times = jnp.concatenate([times, jnp.asarray([t1], dtype)])
+    is_jump = jnp.concatenate([is_jump, jnp.asarray([False])])
+    inside = (times > t0) & (times <= t1)
+    return jnp.where(inside, times, jnp.inf), is_jump & inside
+
+
+class _State(eqx.Module):
+    t: jax.Array
+    x: jax.Array
+    h: jax.Array  # proposed size of the next step
+    err_prev: jax.Array  # error of the last accepted step (PI control)
+    rejected_last: jax.Array
+    history: StepHistory
+    n_accepted: jax.Array
+    n_rejected: jax.Array
+    result: jax.Array
+    divergence_time: jax.Array
+    # output buffers (write-only inside the loop)
+    out_t: jax.Array
+    out_h: jax.Array
+    out_x0: jax.Array
+    out_x1: jax.Array
+    out_k1: jax.Array
+    out_k2: jax.Array
+
+
+class AdaptiveOutput(eqx.Module):
+    """What the adaptive loop returns: the dense solution, counts, status and final point."""
+
+    dense: DenseSolution
+    num_rejected: jax.Array
+    result: jax.Array
+    divergence_time: jax.Array
+    t_final: jax.Array
+    x_final: jax.Array
+
+
+def _rms_norm(v):
+    return jnp.sqrt(jnp.mean(v * v))
+
+
+def _initial_step(vector_field, args, t0, x0, f0, past_x0, rtol, atol, order):
+    """Hairer-Wanner's starting step heuristic (one explicit Euler probe)."""
+    scale = atol + rtol * jnp.abs(x0)
+    d0 = _rms_norm(x0 / scale)
+    d1 = _rms_norm(f0 / scale)
+    h0 = jnp.where((d0 < 1e-5) | (d1 < 1e-5), 1e-6, 0.01 * d0 / d1)
+    x1 = x0 + h0 * f0
+    f1 = vector_field(t0 + h0, x1, past_x0, args)
+    d2 = _rms_norm((f1 - f0) / scale) / h0
+    big = jnp.maximum(d1, d2)
+    h1 = jnp.where(big <= 1e-15, jnp.maximum(1e-6, h0 * 1e-3), (0.01 / big) ** (1.0 / (order + 1)))
+    return jnp.minimum(100.0 * h0, h1)
+
+
+def adaptive_solve(
+    vector_field: Callable,
+    past: Callable,
+    tau,
+    args,
+    *,
+    t0: float,
+    t1: float,
+    rtol,
+    atol,
+    jump_times,
+    max_steps: int,
+    history_steps: int,
+    dt0=None,
+    tableau: RosenbrockTableau = RODAS4,
+) -> AdaptiveOutput:
+    """The adaptive loop (see the module docstring); call it inside ``jit``."""
+    dtype = jnp.result_type(tau)
+    x0 = jnp.asarray(past(jnp.asarray(t0, dtype)), dtype)
+    n = x0.shape[0]
+    t0a = jnp.asarray(t0, dtype)
+    t1a = jnp.asarray(t1, dtype)
+    no_delay = tau == 0.0
+    bps, bp_is_jump = breakpoints(t0a, t1a, tau, jump_times, tableau.order)
+    rtol = jnp.asarray(rtol, dtype)
+    atol = jnp.broadcast_to(jnp.asarray(atol, dtype), (n,))
+
+    def delayed(history, s, x_stage):
+        # tau == 0: the delayed state is the stage state itself (the ODE x' = f(t, x, x))
+        x_hist, overflow = history(s, past, t0)
+        return jnp.where(no_delay, x_stage, x_hist), overflow & ~no_delay
+
+    x_delayed0 = jnp.where(no_delay, x0, jnp.asarray(past(t0a - tau), dtype))
+    f_init = vector_field(t0a, x0, x_delayed0, args)
+    if dt0 is None:
+        h_init = _initial_step(
+            vector_field, args, t0a, x0, f_init, x_delayed0, rtol, atol, tableau.order
+        )
+    else:
+        h_init = jnp.asarray(dt0, dtype)
+    h_init = jax.lax.stop_gradient(h_init)
+
+    def body(state: _State) -> _State:
+        t, x, history = state.t, state.x, state.history
+        # --- step size: proposal, delay bound, next breakpoint, end ---------------------
+        h = state.h
+        h = jnp.where(no_delay, h, jnp.minimum(h, tau))
+        next_bp_all = jnp.where(bps > t, bps, jnp.inf)
+        i_bp = jnp.argmin(next_bp_all)
+        next_bp = next_bp_all[i_bp]
+        on_bp = next_bp - t <= h * (1.0 + 1e-8)
+        h = jnp.where(on_bp, next_bp - t, h)
+        h = jax.lax.stop_gradient(h)
+        t_end = jnp.where(on_bp, next_bp, t + h)
+        # left limit when the step ends on a declared jump of f in t
+        end_stage_time = jnp.where(
+            on_bp & bp_is_jump[i_bp], jnp.nextafter(t_end, jnp.asarray(-jnp.inf, dtype)), t_end
+        )
+
+        # --- one Rodas4 step -----------------------------------------------------------
+        xd0, overflow0 = delayed(history, t - tau, x)
+
+        def f_of_state_time(z, tt):
+            # the delayed state moves with t (through the history) but not with x, except
+            # for tau == 0, where it is the state itself
+            xd, _ = delayed(history, tt - tau, z)
+            return vector_field(tt, z, jnp.where(no_delay, z, xd), args)
+
+        # f, df/dx and df/dt from one batched JVP (the vector field is traced once)
+        basis = jnp.eye(n + 1, dtype=dtype)
+        f0s, tangents = jax.vmap(
+            lambda v: jax.jvp(f_of_state_time, (x, t), (v[:n], v[n]))
+        )(basis)
+        f0, jac, f_t = f0s[0], tangents[:n].T, tangents[n]
+
+        def stage_field(ts, xs):
+            xd, _ = delayed(history, ts - tau, xs)
+            return vector_field(ts, xs, xd, args)
+
+        step = rosenbrock_step(tableau, stage_field, t, x, h, jac, f0, f_t, end_stage_time)
+        # every stage reads at or after t - tau: only the first query can reach farthest back
+        overflow = overflow0
+
+        # --- error control -------------------------------------------------------------
+        scale = atol + rtol * jnp.maximum(jnp.abs(x), jnp.abs(step.x_new))
+        err = _rms_norm(step.error / scale)
+        finite = jnp.all(jnp.isfinite(step.x_new)) & jnp.isfinite(err)
+        accept = finite & (err <= 1.0)
+        err_safe = jnp.where(finite, jnp.maximum(err, 1e-10), 1e10)
+        q = tableau.error_order + 1.0
+        factor = _SAFETY * err_safe ** (-_PI_BETA1 / q) * state.err_prev ** (_PI_BETA2 / q)
+        factor = jnp.clip(factor, _FACTOR_MIN, _FACTOR_MAX)
+        factor = jnp.where(accept, factor, jnp.minimum(factor, 1.0))
+        factor = jnp.where(accept & state.rejected_last, jnp.minimum(factor, 1.0), factor)
+        factor = jnp.where(accept, factor, jnp.minimum(factor, 0.5))
+        h_next = jax.lax.stop_gradient(h * factor)
+
+        # --- bookkeeping ---------------------------------------------------------------
+        i = state.n_accepted
+        out_t = state.out_t.at[i].set(t, pred=accept)
+        out_h = state.out_h.at[i].set(h, pred=accept)
+        out_x0 = state.out_x0.at[i].set(x, pred=accept)
+        out_x1 = state.out_x1.at[i].set(step.x_new, pred=accept)
+        out_k1 = state.out_k1.at[i].set(step.k1, pred=accept)
+        out_k2 = state.out_k2.at[i].set(step.k2, pred=accept)
+        history = history.push(accept, t, h, x, step.x_new, step.k1, step.k2)
+        result = state.result | jnp.where(accept & overflow, RESULTS.HISTORY_OVERFLOW, 0)
+        # a step the controller cannot make small enough: the solution is not finite there
+        too_small = ~accept & (h_next <= 1e-14 * jnp.maximum(jnp.abs(t), 1.0))
+        diverged = too_small
+        result = result | jnp.where(diverged, RESULTS.DIVERGED, 0)
+        divergence_time = jnp.where(
+            diverged & jnp.isinf(state.divergence_time), t, state.divergence_time
+        )
+        return _State(
+            t=jnp.where(accept, t_end, t),
+            x=jnp.where(accept, step.x_new, x),
+            h=h_next,
+            err_prev=jnp.where(accept, err_safe, state.err_prev),
+            rejected_last=~accept,
+            history=history,
+            n_accepted=i + accept.astype(jnp.int32),
+            n_rejected=state.n_rejected + (~accept).astype(jnp.int32),
+            result=result,
+            divergence_time=divergence_time,
+            out_t=out_t,
+            out_h=out_h,
+            out_x0=out_x0,
+            out_x1=out_x1,
+            out_k1=out_k1,
+            out_k2=out_k2,
+        )
+
+    def cond(state: _State):
+        return (state.t < t1a) & (state.result == 0)
+
+    zeros = jnp.zeros((max_steps, n), dtype)
+    init = _State(
+        t=t0a,
+        x=x0,
+        h=h_init,
+        err_prev=jnp.asarray(1.0, dtype),
+        rejected_last=jnp.asarray(False),
+        history=StepHistory.empty(history_steps, n, dtype),
+        n_accepted=jnp.asarray(0, jnp.int32),
+        n_rejected=jnp.asarray(0, jnp.int32),
+        result=jnp.asarray(0, jnp.int32),
+        divergence_time=jnp.asarray(jnp.inf, dtype),
+        out_t=jnp.full((max_steps,), jnp.inf, dtype),
+        out_h=jnp.ones((max_steps,), dtype),
+        out_x0=zeros,
+        out_x1=zeros,
+        out_k1=zeros,
+        out_k2=zeros,
+    )
+    final = eqxi.while_loop(
+        cond,
+        body,
+        init,
+        max_steps=max_steps,
+        buffers=lambda s: (s.out_t, s.out_h, s.out_x0, s.out_x1, s.out_k1, s.out_k2),
+        kind="checkpointed",
+    )
+    result = final.result | jnp.where(
+        (final.t < t1a) & (final.result == 0), RESULTS.MAX_STEPS_REACHED, 0
+    )
+    dense = DenseSolution(
+        t_start=final.out_t,
+        h=final.out_h,
+        x0=final.out_x0,
+        x1=final.out_x1,
+        k1=final.out_k1,
+        k2=final.out_k2,
+        num_steps=final.n_accepted,
+    )
+    return AdaptiveOutput(
+        dense=dense,
+        num_rejected=final.n_rejected,
+        result=result.astype(jnp.int32),
+        divergence_time=final.divergence_time,
+        t_final=final.t,
+        x_final=final.x,
+    )
