@@ -66,6 +66,7 @@ class Simulation(eqx.Module):
         q, qd: ``(N+1, n)`` joint positions and velocities.  q_ref, qd_ref: the reference.
         error: ``q_ref - q`` ``(N+1, n)``.  u: ``(N+1, n)`` motor voltages [V].
         z: ``(N+1, m)`` controller states.  result, divergence_time: the solver's status.
+        num_steps, num_rejected: accepted and rejected solver steps.
     """
 
     ts: Array
@@ -78,6 +79,8 @@ class Simulation(eqx.Module):
     result: Array
     divergence_time: Array
     tau: Array
+    num_steps: Array
+    num_rejected: Array
 
     @property
     def error(self) -> Array:
@@ -105,28 +108,43 @@ def simulate(
     reference: AbstractReference,
     tau,
     t1: float,
-    dt: float,
+    dt: float | None = None,
     *,
     x0=None,
-    method: str = "ros2",
+    method: str | None = None,
+    rtol: float | None = None,
+    atol=None,
+    saveat=None,
     max_delay: float | None = None,
+    max_steps: int = 4096,
+    history_steps: int = 1024,
 ) -> Simulation:
     """Simulate the delayed closed loop from t = 0 to ``t1`` with a constant history.
 
     Args:
         plant, controller, reference: the loop's parts.
-        tau: latency of the measured state [s], >= 0 (may be traced; then give ``max_delay``).
-        t1: final time [s].  dt: step [s].
+        tau: latency of the measured state [s], >= 0 (may be traced).
+        t1: final time [s].
+        dt: ``None`` (default): adaptive Rodas4 (L-stable, order 4, error-controlled by
+            ``rtol`` / ``atol``, stepping onto the reference's jump times and their echoes
+            ``t_j + k tau``), right for the paper's stiff actuators and for non-stiff arms alike.
+            A number: fixed steps of that size [s] with ``method``.
         x0: ``(2n,)`` plant state held for t <= 0; default: at rest on the reference at t = 0.
-        method: ``"ros2"`` (L-stable, for the paper's stiff actuators), ``"ros2-frozen"`` (the
-            same method with the loop's Jacobian frozen at the initial state: several times
-            cheaper per step and under ``grad``; stable while the stiff actuator modes do not
-            change much with the configuration), ``"rk4"``, or a stepper instance.
-        max_delay: static bound on tau (see :func:`jaxdelay.solve_dde`).
+        method: fixed steps only: ``"ros2"`` (default; L-stable, order 2), ``"ros2-frozen"``
+            (the same with the loop's Jacobian frozen at the initial state: cheaper steps),
+            ``"rk4"`` (explicit; only for non-stiff plants), or a stepper instance.
+        rtol, atol: adaptive steps: tolerances (defaults ``1e-6`` and ``1e-9`` in the state's
+            units, m, rad, m/s, rad/s).
+        saveat: adaptive steps: ``(K,)`` output times in ``[0, t1]``; default: the steps taken
+            (padded to ``max_steps + 1`` by repeating the final point).
+        max_delay: static bound on a traced tau for fixed steps (see :func:`jaxdelay.solve_dde`).
+        max_steps, history_steps: adaptive steps: bounds on step attempts and on the stored
+            history (see :func:`jaxdelay.solve_dde`).
 
     Returns:
-        A :class:`Simulation`. Voltages are recomputed on the grid from the stored states, the
-        delayed state taken by linear interpolation of the grid (exact when tau/dt is an integer).
+        A :class:`Simulation`. Voltages are recomputed at the output times from the stored
+        states: from the dense history (adaptive steps) or by linear interpolation of the grid
+        (fixed steps; exact when tau/dt is an integer).
     """
     loop = ClosedLoop(plant, controller, reference)
     n = plant.n
@@ -136,22 +154,55 @@ def simulate(
     if x0.shape != (2 * n,):
         raise ValueError(f"x0 must have shape ({2 * n},); got {x0.shape}")
     y0 = jnp.concatenate([x0, jnp.zeros(controller.state_size)])
+    if dt is None:
+        sol = solve_dde(
+            loop,
+            y0,
+            tau,
+            t1,
+            method=method,
+            rtol=rtol,
+            atol=atol,
+            saveat=saveat,
+            jump_times=reference.jump_times(),
+            max_steps=max_steps,
+            history_steps=history_steps,
+            max_delay=max_delay,
+        )
+        return _post_process(loop, sol.ts, sol.xs, y0, sol, sol.dense)
+    method = "ros2" if method is None else method
     if method == "ros2-frozen":
         method = ROS2(jacobian=jax.jacfwd(lambda y: loop(0.0, y, y0))(y0))
     sol = solve_dde(loop, y0, tau, t1, dt, method=method, max_delay=max_delay)
-    return _post_process(loop, sol.ts, sol.xs, y0, sol.tau, sol.result, sol.divergence_time)
+    return _post_process(loop, sol.ts, sol.xs, y0, sol, None)
 
 
 @eqx.filter_jit
-def _post_process(loop, ts, ys, y0, tau, result, divergence_time):
+def _post_process(loop, ts, ys, y0, sol, dense):
     n = loop.plant.n
-    td = ts - tau
-    delayed = jax.vmap(
-        lambda col, past: jnp.where(td <= ts[0], past, jnp.interp(td, ts, col)),
-        in_axes=(1, 0),
-        out_axes=1,
-    )(ys, y0)
+    td = ts - sol.tau
+    if dense is None:
+        delayed = jax.vmap(
+            lambda col, past: jnp.where(td <= ts[0], past, jnp.interp(td, ts, col)),
+            in_axes=(1, 0),
+            out_axes=1,
+        )(ys, y0)
+    else:
+        delayed = jnp.where((td <= ts[0])[:, None], y0, dense.evaluate(td))
     u, _ = jax.vmap(loop.inputs)(ts, ys, delayed)
     refs = jax.vmap(loop.reference)(ts)
     q, qd = split_state(ys[:, : 2 * n])
-    return Simulation(ts, q, qd, refs.q, refs.qd, u, ys[:, 2 * n :], result, divergence_time, tau)
+    return Simulation(
+        ts,
+        q,
+        qd,
+        refs.q,
+        refs.qd,
+        u,
+        ys[:, 2 * n :],
+        sol.result,
+        sol.divergence_time,
+        sol.tau,
+        sol.num_steps,
+        sol.num_rejected,
+    )

@@ -10,7 +10,9 @@ from jaxdelay.objectives import control_effort, tracking_error, voltage_excess
 def _sim(ts, error, u):
     z = jnp.zeros((ts.shape[0], 0))
     zero = jnp.zeros_like(error)
-    return Simulation(ts, -error, zero, zero, zero, u, z, jnp.int32(0), jnp.inf, jnp.asarray(0.0))
+    return Simulation(
+        ts, -error, zero, zero, zero, u, z, jnp.int32(0), jnp.inf, jnp.asarray(0.0), 0, 0
+    )
 
 
 def test_objectives_closed_forms():

@@ -374,7 +374,7 @@ def test_solution_is_an_equinox_pytree():
     sol = solve_dde(linear_delayed, jnp.ones(1), 0.5, 1.0, 0.1)
     assert isinstance(sol, eqx.Module)
     leaves = jax.tree_util.tree_leaves(sol)
-    assert len(leaves) == 5
+    assert len(leaves) == 7  # ts, xs, result, divergence_time, tau, num_steps, num_rejected
 
 
 # --------------------------------------------------------------------------------------

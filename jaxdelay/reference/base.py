@@ -19,6 +19,14 @@ class AbstractReference(eqx.Module):
     def position(self, t: Array) -> Array:
         """q_r(t), ``(n,)`` [m or rad]."""
 
+    def jump_times(self) -> Array:
+        """Times [s] where q_r jumps, ``(J,)`` (none by default).
+
+        The adaptive solver steps onto them and onto their propagation ``t_j + k tau``, so a
+        step reference keeps the method's order; a subclass with jumps must list them here.
+        """
+        return jnp.zeros((0,), dtype=jnp.result_type(float))
+
     def __call__(self, t) -> ReferenceSample:
         """(q_r, q_r', q_r'') at time ``t`` [s]; derivatives by autodiff of :meth:`position`."""
         t = jnp.asarray(t, dtype=jnp.result_type(float))

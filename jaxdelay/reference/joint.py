@@ -34,6 +34,9 @@ class JointStep(AbstractReference):
     def position(self, t):
         return jnp.where(t >= self.t_step, self.q_final, self.q_initial)
 
+    def jump_times(self):
+        return self.t_step.reshape(1)
+
 
 class JointSinusoid(AbstractReference):
     """q_r(t) = offset + amplitude sin(2 pi frequency t + phase), per joint.

@@ -18,9 +18,11 @@ bounded by its checkpoints) over attempted steps:
 4. **Control.** Weighted RMS norm of the error estimate,
    ``err = rms(U_6 / (atol + rtol max(|x|, |x_new|)))``; accept if ``err <= 1``; new size by the
    PI controller of Gustafsson (exponents ``0.7 / 4`` and ``0.4 / 4``), safety 0.9, factor in
-   ``[0.2, 6]`` (at most 1 after a rejection). Gradients are not taken through the step-size
-   choice (it is ``stop_gradient``-ed): the gradient is that of the discrete solution on the
-   accepted steps, as in diffrax's discretise-then-optimise adjoint.
+   ``[0.2, 6]`` (at most 1 after a rejection). Gradients are not taken through the controller
+   (its proposals are ``stop_gradient``-ed), but a step cut to land on a breakpoint keeps the
+   breakpoint's dependence on ``tau``: the mesh moves with the kinks, and the gradient is that of
+   the discrete solution on that moving mesh (discretise-then-optimise, as diffrax's default
+   adjoint), checked against finite differences and closed forms in the tests.
 
 Every accepted step's dense output is written to output buffers (``max_steps`` long), from
 which :class:`jaxdelay.solver.Solution` evaluates the solution at any time.
@@ -166,14 +168,15 @@ def adaptive_solve(
         next_bp_all = jnp.where(bps > t, bps, jnp.inf)
         i_bp = jnp.argmin(next_bp_all)
         next_bp = next_bp_all[i_bp]
-        on_bp = next_bp - t <= h * (1.0 + 1e-8)
-        h = jnp.where(on_bp, next_bp - t, h)
-        h = jax.lax.stop_gradient(h)
+        on_bp = jax.lax.stop_gradient(next_bp - t <= h * (1.0 + 1e-8))
+        # the controller's choice is not differentiated, but a step that lands on a breakpoint
+        # t_j + k tau moves with it, so the mesh follows the kinks it was built to resolve
+        h = jnp.where(on_bp, next_bp - t, jax.lax.stop_gradient(h))
         t_end = jnp.where(on_bp, next_bp, t + h)
         # left limit when the step ends on a declared jump of f in t
-        end_stage_time = jnp.where(
-            on_bp & bp_is_jump[i_bp], jnp.nextafter(t_end, jnp.asarray(-jnp.inf, dtype)), t_end
-        )
+        t_end_value = jax.lax.stop_gradient(t_end)
+        ulp_below = jnp.nextafter(t_end_value, jnp.asarray(-jnp.inf, dtype)) - t_end_value
+        end_stage_time = jnp.where(on_bp & bp_is_jump[i_bp], t_end + ulp_below, t_end)
 
         # --- one Rodas4 step -----------------------------------------------------------
         xd0, overflow0 = delayed(history, t - tau, x)
@@ -223,9 +226,9 @@ def adaptive_solve(
         out_k2 = state.out_k2.at[i].set(step.k2, pred=accept)
         history = history.push(accept, t, h, x, step.x_new, step.k1, step.k2)
         result = state.result | jnp.where(accept & overflow, RESULTS.HISTORY_OVERFLOW, 0)
-        # a step the controller cannot make small enough: the solution is not finite there
-        too_small = ~accept & (h_next <= 1e-14 * jnp.maximum(jnp.abs(t), 1.0))
-        diverged = too_small
+        # a step size collapsing to rounding level: a finite-time blow-up (or an error test that
+        # cannot be met); the solution is reported as diverged from there on
+        diverged = h_next <= 1e-14 * jnp.maximum(jnp.abs(t), 1.0)
         result = result | jnp.where(diverged, RESULTS.DIVERGED, 0)
         divergence_time = jnp.where(
             diverged & jnp.isinf(state.divergence_time), t, state.divergence_time

@@ -85,7 +85,9 @@ class DenseSolution(eqx.Module):
         flat = t.reshape(-1)
         last = jnp.maximum(self.num_steps - 1, 0)
         idx = jnp.clip(jnp.searchsorted(self.t_start, flat, side="right") - 1, 0, last)
-        theta = jnp.clip((flat - self.t_start[idx]) / self.h[idx], 0.0, 1.0)[:, None]
+        # not clipped to [0, 1]: a clip's derivative is halved exactly on a step boundary, where
+        # outputs at breakpoints sit (times outside the solved interval extrapolate the cubic)
+        theta = ((flat - self.t_start[idx]) / self.h[idx])[:, None]
         x = dense_output(theta, self.x0[idx], self.x1[idx], self.k1[idx], self.k2[idx])
         return x.reshape(*t.shape, self.x0.shape[-1])
 

@@ -179,7 +179,7 @@ def solve_dde(
     saveat=None,
     jump_times=(),
     max_steps: int = 4096,
-    history_steps: int = 512,
+    history_steps: int = 1024,
     dt0: float | None = None,
     t0: float = 0.0,
     max_delay: float | None = None,

@@ -86,11 +86,14 @@ class StepHistory(eqx.Module):
         below = jnp.sum(self.t_start <= s).astype(jnp.int32)
         logical = first + jnp.maximum(below - 1, 0)
         slot = jax.lax.rem(logical, jnp.int32(m))
-        theta = jnp.clip((s - self.t_start[slot]) / self.h[slot], 0.0, 1.0)
+        in_past = (s <= t0) | (self.count == 0)
+        # theta is in [0, 1] by construction; not clipped, since a clip's derivative at a step
+        # boundary (where breakpoints put the queries) is halved. Zero in the unused branch, so
+        # no inf or NaN reaches the gradient through the where below.
+        theta = jnp.where(in_past, 0.0, (s - self.t_start[slot]) / self.h[slot])
         x_seg = dense_output(theta, self.x0[slot], self.x1[slot], self.k1[slot], self.k2[slot])
         dtype = self.x0.dtype
         # the past for s <= t0 (argument clamped so the unused branch stays finite)
         x_past = jnp.asarray(past(jnp.minimum(s, t0)), dtype)
-        in_past = (s <= t0) | (self.count == 0)
         overflow = ~in_past & (below == 0)
         return jnp.where(in_past, x_past, x_seg), overflow

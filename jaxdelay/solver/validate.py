@@ -175,6 +175,6 @@ def check_adaptive_options(rtol, atol, saveat, jump_times, max_steps, history_st
             ts = np.asarray(saveat, dtype=float)
             if ts.min() < t0 or ts.max() > t1 or not np.all(np.isfinite(ts)):
                 raise ValueError(f"saveat times must lie in [t0, t1] = [{t0}, {t1}].")
-    if jnp.ndim(jump_times) > 1:
-        raise ValueError(f"jump_times must be a 1-D array, got shape {jnp.shape(jump_times)}.")
+    if np.ndim(jump_times) > 1:
+        raise ValueError(f"jump_times must be a 1-D array, got shape {np.shape(jump_times)}.")
     return rtol, atol
