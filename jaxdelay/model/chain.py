@@ -157,6 +157,17 @@ class OpenChain(eqx.Module):
             _check_inertias(np.asarray(self.inertias))
         self.axes = axes / jnp.linalg.norm(axes, axis=1, keepdims=True)
 
+    @classmethod
+    def from_urdf(cls, urdf, *, base=None, tip=None, gravity=(0.0, 0.0, -9.81)) -> OpenChain:
+        """The serial chain from link ``base`` to link ``tip`` of a URDF robot (a path or the XML).
+
+        Fixed joints are merged into their parent link and joints off the chain locked at zero;
+        see :func:`jaxdelay.model.urdf.load_urdf`, which also returns the joint names and limits.
+        """
+        from jaxdelay.model.urdf import load_urdf  # urdf.py builds on this module
+
+        return load_urdf(urdf, base=base, tip=tip, gravity=gravity).chain
+
     @property
     def n(self) -> int:
         """Number of joints (degrees of freedom)."""
