@@ -1,5 +1,6 @@
 """Actuator model, eqs. (5)-(7), against the physical equations and the paper's Table 3."""
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
@@ -80,3 +81,34 @@ def test_motor_validation_names_the_parameter():
         DCMotors(**good, F=[-1.0])
     with pytest.raises(ValueError, match="unknown parameter"):
         paper_motors().replace(L_R=1.0)
+
+
+def test_scalar_parameters_broadcast_to_every_joint():
+    per_joint = DCMotors(
+        R_R=[8.4] * 3,
+        J_M=[6.5e-6] * 3,
+        N_v=[473.0] * 3,
+        C_M=[2.0e4] * 3,
+        C_E=[2.1e-3] * 3,
+        N_m=[115.0] * 3,
+        F=[0.0] * 3,
+    )
+    scalars = DCMotors(8.4, 6.5e-6, 473.0, 2.0e4, 2.1e-3, 115.0, n=3)
+    mixed = DCMotors([8.4, 8.4, 8.4], 6.5e-6, 473.0, 2.0e4, 2.1e-3, 115.0)
+    for motors in (scalars, mixed):
+        assert motors.n == 3
+        for a, b in zip(actuator_matrices(motors), actuator_matrices(per_joint)):
+            np.testing.assert_array_equal(a, b)
+    np.testing.assert_array_equal(scalars.replace(R_R=2.0).R_R, [2.0, 2.0, 2.0])
+    # a scalar leaf under vmap: one motor set per resistance, each broadcast to 3 joints
+    a22 = jax.vmap(lambda r: DCMotors(r, 6.5e-6, 473.0, 2.0e4, 2.1e-3, 115.0, n=3).a22())(
+        jnp.asarray([4.2, 8.4])
+    )
+    assert a22.shape == (2, 3)
+    np.testing.assert_allclose(a22[1], per_joint.a22(), rtol=1e-15)
+    with pytest.raises(ValueError, match="every parameter is a scalar.*pass n="):
+        DCMotors(8.4, 6.5e-6, 473.0, 2.0e4, 2.1e-3, 115.0)
+    with pytest.raises(ValueError, match=r"DCMotors.R_R must have shape \(2,\)"):
+        DCMotors([8.4, 8.4, 8.4], 6.5e-6, 473.0, 2.0e4, 2.1e-3, 115.0, n=2)
+    with pytest.raises(ValueError, match="n must be a number of joints >= 1"):
+        DCMotors(8.4, 6.5e-6, 473.0, 2.0e4, 2.1e-3, 115.0, n=0)

@@ -81,7 +81,10 @@ def test_limits_and_classmethod():
 
 @pytest.mark.parametrize(
     "tip, locked",
-    [("finger_left", ["finger_right_joint"]), ("palm", ["finger_left_joint", "finger_right_joint"])],
+    [
+        ("finger_left", ["finger_right_joint"]),
+        ("palm", ["finger_left_joint", "finger_right_joint"]),
+    ],
 )
 def test_chain_picked_from_a_tree_matches_pinocchio_with_locked_joints(tip, locked):
     """Joints off base -> tip are locked at 0: Pinocchio's buildReducedModel does the same."""

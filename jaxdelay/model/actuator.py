@@ -24,17 +24,30 @@ from eq. (5); it is also the back-EMF gain ``N_v C_E`` that appears in the gain 
 
 from __future__ import annotations
 
+import numbers
+
 import equinox as eqx
 import jax.numpy as jnp
+import numpy as np
 from jax import Array
 
-from jaxdelay.model._checks import check_finite, check_positive, check_vector, is_concrete
+from jaxdelay.model._checks import (
+    check_array,
+    check_finite,
+    check_positive,
+    check_vector,
+    is_concrete,
+)
 
 _FIELDS = ("R_R", "J_M", "N_v", "C_M", "C_E", "N_m", "F")
 
 
 class DCMotors(eqx.Module):
     """Parameters of n DC-motor actuators, one entry per joint (SI units).
+
+    Each parameter is a ``(n,)`` array or a scalar shared by every joint; ``n`` is the length of
+    the array arguments, or the keyword ``n`` where all are scalars (``DCMotors(8.4, 6.5e-6,
+    473.0, 2.02e4, 2.12e-3, 115.0, n=6)``).
 
     Attributes (each shape ``(n,)``):
         R_R: armature (rotor circuit) resistance [ohm], > 0.
@@ -54,15 +67,23 @@ class DCMotors(eqx.Module):
     N_m: Array
     F: Array
 
-    def __init__(self, R_R, J_M, N_v, C_M, C_E, N_m, F=None):
+    def __init__(self, R_R, J_M, N_v, C_M, C_E, N_m, F=0.0, *, n: int | None = None):
         values = dict(R_R=R_R, J_M=J_M, N_v=N_v, C_M=C_M, C_E=C_E, N_m=N_m)
-        n = None
+        values["F"] = 0.0 if F is None else F
+        if n is not None and (isinstance(n, bool) or not isinstance(n, numbers.Integral) or n < 1):
+            raise ValueError(f"DCMotors: n must be a number of joints >= 1; got {n!r}")
+        lengths = [np.shape(v)[0] for v in values.values() if np.ndim(v) == 1]
+        if n is None:
+            if not lengths:
+                raise ValueError(
+                    "DCMotors: every parameter is a scalar, so the number of joints is unknown; "
+                    "pass n= (or one parameter per joint)"
+                )
+            n = lengths[0]  # a vector of another length is reported below, by name
         for name, v in values.items():
+            if np.ndim(v) == 0:
+                v = jnp.full(n, check_array(f"DCMotors.{name}", v, ()))
             v = check_vector(f"DCMotors.{name}", v, n)
-            n = v.shape[0]
-            values[name] = v
-        values["F"] = jnp.zeros(n) if F is None else check_vector("DCMotors.F", F, n)
-        for name, v in values.items():
             if is_concrete(v):
                 check_finite(f"DCMotors.{name}", v)
                 check_positive(f"DCMotors.{name}", v, strict=name not in ("C_E", "F"))
@@ -98,7 +119,8 @@ class DCMotors(eqx.Module):
         return self.N_m * self.C_M
 
     def replace(self, **changes) -> DCMotors:
-        """A copy with some parameters changed (validated like the constructor)."""
+        """A copy with some parameters changed (validated like the constructor; a scalar is
+        broadcast to every joint)."""
         unknown = set(changes) - set(_FIELDS)
         if unknown:
             raise ValueError(
@@ -107,7 +129,7 @@ class DCMotors(eqx.Module):
             )
         values = {f: getattr(self, f) for f in _FIELDS}
         values.update(changes)
-        return DCMotors(**values)
+        return DCMotors(**values, n=self.n)
 
 
 def actuator_matrices(motors: DCMotors):

@@ -106,7 +106,12 @@ def rpy_matrix(rpy) -> np.ndarray:
     """URDF's fixed-axis roll-pitch-yaw rotation, R = Rz(yaw) Ry(pitch) Rx(roll)."""
     r, p, y = rpy
     cr, sr, cp, sp, cy, sy = (
-        math.cos(r), math.sin(r), math.cos(p), math.sin(p), math.cos(y), math.sin(y)
+        math.cos(r),
+        math.sin(r),
+        math.cos(p),
+        math.sin(p),
+        math.cos(y),
+        math.sin(y),
     )
     return np.array(
         [
@@ -295,8 +300,12 @@ def _parse(text: str, source: str) -> tuple[dict[str, _Inertial | None], list[_J
         limit = el.find("limit")
         lower, upper, velocity, effort = (
             _float(limit, key, default, f"{where} <limit>")
-            for key, default in (("lower", 0.0), ("upper", 0.0), ("velocity", math.inf),
-                                 ("effort", math.inf))
+            for key, default in (
+                ("lower", 0.0),
+                ("upper", 0.0),
+                ("velocity", math.inf),
+                ("effort", math.inf),
+            )
         )
         if jtype == "continuous" or limit is None:
             lower, upper = -math.inf, math.inf
@@ -327,8 +336,10 @@ def _inertial(el, where: str) -> _Inertial | None:
     mass = _float(mass_el, "value", None, f"{where} <mass>")
     if not mass >= 0:
         raise ValueError(f"{where}: <mass value> must be >= 0 [kg]; got {mass}")
-    i = {k: _float(inertia_el, k, None, f"{where} <inertia>")
-         for k in ("ixx", "ixy", "ixz", "iyy", "iyz", "izz")}
+    i = {
+        k: _float(inertia_el, k, None, f"{where} <inertia>")
+        for k in ("ixx", "ixy", "ixz", "iyy", "iyz", "izz")
+    }
     inertia = np.array(
         [
             [i["ixx"], i["ixy"], i["ixz"]],
