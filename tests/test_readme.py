@@ -6,8 +6,10 @@ from pathlib import Path
 import numpy as np
 
 
-def test_readme_example_runs():
-    text = (Path(__file__).parent.parent / "README.md").read_text()
+def test_readme_example_runs(monkeypatch):
+    root = Path(__file__).parent.parent
+    monkeypatch.chdir(root)  # the examples name files relative to the repository
+    text = (root / "README.md").read_text()
     blocks = re.findall(r"```python\n(.*?)```", text, flags=re.S)
     assert len(blocks) >= 2
     namespace = {}
@@ -18,3 +20,11 @@ def test_readme_example_runs():
     xdot = np.asarray(namespace["xdot"])
     assert xdot[7] < 0 and np.allclose(np.delete(xdot, 7), 0.0, atol=1e-12)
     np.testing.assert_allclose(namespace["sol"].xs[-1, 0], -1 / 6, rtol=1e-10)
+    # URDF arm stretched horizontally: the shoulder holds every distal weight at its lever arm
+    # (upper arm 8.4 kg at 0.2125 m, forearm 2.3 kg at 0.621 m, wrists 1.2, 1.2, 0.19 kg at
+    # 0.817, 0.907, 0.912 m: the link lengths and centres of mass in arm6.urdf)
+    g_flat = np.asarray(namespace["g_flat"])
+    moment = 8.4 * 0.2125 + 2.3 * 0.621 + 1.2 * 0.817 + 1.2 * 0.907 + 0.19 * 0.912
+    np.testing.assert_allclose(g_flat[1], 9.81 * moment, rtol=1e-12)
+    assert np.all(np.abs(g_flat) < namespace["robot"].limits.effort)
+    assert namespace["arm_plant"].motors.n == 6

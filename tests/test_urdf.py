@@ -149,6 +149,12 @@ def test_errors_name_the_file_and_the_joint(tmp_path):
     with pytest.raises(ValueError, match=r"branches at link 'a' into joints \['ja', 'jb'\]"):
         load_urdf(tree)
     assert load_urdf(tree, tip="c").joint_names == ("jb",)
+    with pytest.raises(
+        ValueError,
+        match=rf"{GRIPPER}: the tree branches at link 'palm' into joints "
+        r"\['finger_left_joint', 'finger_right_joint'\]",
+    ):
+        load_urdf(GRIPPER)  # (the camera's fixed branch does not count)
     path = tmp_path / "planar.urdf"
     path.write_text(_urdf(_joint("slide", "planar", "a", "b"), links="ab"))
     with pytest.raises(ValueError, match=rf"{path}: joint 'slide' is of type 'planar'"):
@@ -171,7 +177,9 @@ def test_errors_name_the_file_and_the_joint(tmp_path):
     chain = _urdf(_joint("j1", "revolute", "a", "b"), _joint("j2", "revolute", "b", "c"))
     with pytest.raises(ValueError, match="tip='hand' is not a link of the robot"):
         load_urdf(chain, tip="hand")
-    with pytest.raises(ValueError, match="base='c' .*|tip 'b' is not below base 'c'"):
+    with pytest.raises(ValueError, match="base='world' is not a link of the robot"):
+        load_urdf(chain, base="world")
+    with pytest.raises(ValueError, match="tip 'b' is not below base 'c'"):
         load_urdf(chain, base="c", tip="b")
     with pytest.raises(FileNotFoundError, match="no_such.urdf"):
         load_urdf(tmp_path / "no_such.urdf")

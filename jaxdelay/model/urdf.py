@@ -45,7 +45,7 @@ _MOVING = {"revolute": "R", "continuous": "R", "prismatic": "P"}
 _KNOWN = set(_MOVING) | {"fixed", "floating", "planar"}
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class JointLimits:
     """Limits of the chain's joints from their ``<limit>`` elements, each ``(n,)`` (SI units).
 
@@ -59,7 +59,7 @@ class JointLimits:
     effort: np.ndarray
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class UrdfChain:
     """A serial chain read from a URDF, with what :class:`OpenChain` does not hold.
 
@@ -207,7 +207,7 @@ def load_urdf(
             continue
         members[k].append(link)
         inertial = links[link]
-        if inertial is None or inertial.mass == 0.0:
+        if inertial is None:
             continue
         rot = pose[link][:3, :3] @ inertial.rotation
         c = pose[link][:3, :3] @ inertial.com + pose[link][:3, 3]
