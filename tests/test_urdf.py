@@ -3,7 +3,6 @@ algorithms (crba, rnea, aba); errors for what an OpenChain cannot hold."""
 
 from pathlib import Path
 
-import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -32,22 +31,25 @@ def _pin_q(model, q):
 def _compare_with_pinocchio(chain, model, states=4):
     """H, h (gravity included) and q'' at random states, relative to each quantity's size."""
     data = model.createData()
-    inertia_matrix = eqx.filter_jit(chain.inertia_matrix)
-    bias_forces = eqx.filter_jit(chain.bias_forces)
-    forward_dynamics = eqx.filter_jit(chain.forward_dynamics)
-    for _ in range(states):
-        q, qd, tau = RNG.uniform(-1.5, 1.5, (3, chain.n))
-        pq = _pin_q(model, q)
+    q, qd, tau = RNG.uniform(-1.5, 1.5, (3, states, chain.n))
+    ours = jax.jit(
+        jax.vmap(
+            lambda q, qd, tau: (
+                chain.inertia_matrix(q),
+                chain.bias_forces(q, qd),
+                chain.forward_dynamics(q, qd, tau),
+            )
+        )
+    )(*map(jnp.asarray, (q, qd, tau)))
+    for s in range(states):
+        pq = _pin_q(model, q[s])
         M = pin.crba(model, data, pq).copy()
         M = np.triu(M) + np.triu(M, 1).T  # crba fills the upper triangle
-        h = pin.rnea(model, data, pq, qd, np.zeros(chain.n)).copy()
-        qdd = pin.aba(model, data, pq, qd, tau).copy()
-        q, qd, tau = map(jnp.asarray, (q, qd, tau))
-        ours = (inertia_matrix(q), bias_forces(q, qd), forward_dynamics(q, qd, tau))
+        h = pin.rnea(model, data, pq, qd[s], np.zeros(chain.n)).copy()
+        qdd = pin.aba(model, data, pq, qd[s], tau[s]).copy()
         for name, got, want in zip(("H", "h", "q''"), ours, (M, h, qdd)):
-            scale = np.max(np.abs(want))
-            err = np.max(np.abs(np.asarray(got) - want)) / scale
-            assert err < 1e-10, f"{name}: relative error {err:.2e}"
+            err = np.max(np.abs(np.asarray(got[s]) - want)) / np.max(np.abs(want))
+            assert err < 1e-10, f"{name} at state {s}: relative error {err:.2e}"
 
 
 def test_spatial_arm_matches_pinocchio():
@@ -181,6 +183,9 @@ def test_errors_name_the_file_and_the_joint(tmp_path):
         load_urdf(chain, base="world")
     with pytest.raises(ValueError, match="tip 'b' is not below base 'c'"):
         load_urdf(chain, base="c", tip="b")
+    loop = _urdf(_joint("jb", "revolute", "b", "c"), _joint("jc", "revolute", "c", "b"))
+    with pytest.raises(ValueError, match=r"links \['b', 'c'\] are not connected"):
+        load_urdf(loop, tip="b")
     with pytest.raises(FileNotFoundError, match="no_such.urdf"):
         load_urdf(tmp_path / "no_such.urdf")
     with pytest.raises(ValueError, match="not valid XML"):

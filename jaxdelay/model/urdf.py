@@ -155,6 +155,17 @@ def load_urdf(
         raise ValueError(
             f"{source}: a URDF must be one tree with a single root link; roots found: {roots}"
         )
+    reached, stack = {roots[0]}, [roots[0]]
+    while stack:
+        for j in child_joints[stack.pop()]:
+            if j.child not in reached:
+                reached.add(j.child)
+                stack.append(j.child)
+    if len(reached) != len(links):
+        raise ValueError(
+            f"{source}: links {sorted(set(links) - reached)} are not connected to the root link "
+            f"{roots[0]!r} (their joints form a loop)"
+        )
     base = roots[0] if base is None else _check_link(base, "base", links, source)
     if tip is None:
         path = _default_path(base, child_joints, source)
