@@ -104,15 +104,8 @@ class _Joint:
 
 def rpy_matrix(rpy) -> np.ndarray:
     """URDF's fixed-axis roll-pitch-yaw rotation, R = Rz(yaw) Ry(pitch) Rx(roll)."""
-    r, p, y = rpy
-    cr, sr, cp, sp, cy, sy = (
-        math.cos(r),
-        math.sin(r),
-        math.cos(p),
-        math.sin(p),
-        math.cos(y),
-        math.sin(y),
-    )
+    cr, cp, cy = np.cos(rpy)
+    sr, sp, sy = np.sin(rpy)
     return np.array(
         [
             [cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr],
@@ -145,28 +138,8 @@ def load_urdf(
     """
     text, source = _read(urdf)
     links, joints = _parse(text, source)
-    child_joints: dict[str, list[_Joint]] = {name: [] for name in links}
-    parent_joint: dict[str, _Joint] = {}
-    for j in joints:
-        child_joints[j.parent].append(j)
-        parent_joint[j.child] = j
-    roots = [name for name in links if name not in parent_joint]
-    if len(roots) != 1:
-        raise ValueError(
-            f"{source}: a URDF must be one tree with a single root link; roots found: {roots}"
-        )
-    reached, stack = {roots[0]}, [roots[0]]
-    while stack:
-        for j in child_joints[stack.pop()]:
-            if j.child not in reached:
-                reached.add(j.child)
-                stack.append(j.child)
-    if len(reached) != len(links):
-        raise ValueError(
-            f"{source}: links {sorted(set(links) - reached)} are not connected to the root link "
-            f"{roots[0]!r} (their joints form a loop)"
-        )
-    base = roots[0] if base is None else _check_link(base, "base", links, source)
+    child_joints, parent_joint, root = _tree(links, joints, source)
+    base = root if base is None else _check_link(base, "base", links, source)
     if tip is None:
         path = _default_path(base, child_joints, source)
     else:
@@ -210,32 +183,13 @@ def load_urdf(
         origins[k], axes[k] = frame[:3, 3], frame[:3, :3] @ j.axis
     origins[n] = pose[tip][:3, 3]
 
-    masses, coms, inertias = np.zeros(n), np.zeros((n, 3)), np.zeros((n, 3, 3))
-    members: list[list[str]] = [[] for _ in range(n)]
-    parts = []  # (body, mass, com, inertia about com), all in the base frame
-    for link, k in body.items():
-        if k < 0:
-            continue
-        members[k].append(link)
-        inertial = links[link]
-        if inertial is None:
-            continue
-        rot = pose[link][:3, :3] @ inertial.rotation
-        c = pose[link][:3, :3] @ inertial.com + pose[link][:3, 3]
-        parts.append((k, inertial.mass, c, rot @ inertial.inertia @ rot.T))
-    for k, m, c, _ in parts:
-        masses[k] += m
-        coms[k] += m * c
+    masses, coms, inertias, members = _merge_bodies(links, pose, body, n)
     for k, j in enumerate(chain_joints):
         if masses[k] <= 0:
             raise ValueError(
-                f"{source}: joint {j.name!r} moves link(s) {sorted(members[k])}, none of which has "
+                f"{source}: joint {j.name!r} moves link(s) {members[k]}, none of which has "
                 "an <inertial> with mass > 0; every moving link of an OpenChain needs a mass"
             )
-    coms /= masses[:, None]
-    for k, m, c, inertia in parts:
-        d = c - coms[k]
-        inertias[k] += inertia + m * (d @ d * np.eye(3) - np.outer(d, d))
 
     chain = OpenChain(
         tuple(_MOVING[j.type] for j in chain_joints),
@@ -243,7 +197,7 @@ def load_urdf(
         link_vectors=np.diff(origins, axis=0),
         com=coms - origins[:n],
         masses=masses,
-        inertias=0.5 * (inertias + np.swapaxes(inertias, 1, 2)),
+        inertias=inertias,
         gravity=gravity,
         base=origins[0],
     )
@@ -257,6 +211,60 @@ def load_urdf(
         limits=JointLimits(*(lims[:, c].copy() for c in range(4))),
         source=source,
     )
+
+
+def _tree(links, joints: list[_Joint], source: str):
+    """Children and parent joint of every link, and the root; rejects forests and loops."""
+    child_joints: dict[str, list[_Joint]] = {name: [] for name in links}
+    parent_joint: dict[str, _Joint] = {}
+    for j in joints:
+        child_joints[j.parent].append(j)
+        parent_joint[j.child] = j
+    roots = [name for name in links if name not in parent_joint]
+    if len(roots) != 1:
+        raise ValueError(
+            f"{source}: a URDF must be one tree with a single root link; roots found: {roots}"
+        )
+    reached, stack = {roots[0]}, [roots[0]]
+    while stack:
+        for j in child_joints[stack.pop()]:
+            if j.child not in reached:
+                reached.add(j.child)
+                stack.append(j.child)
+    if len(reached) != len(links):
+        raise ValueError(
+            f"{source}: links {sorted(set(links) - reached)} are not connected to the root link "
+            f"{roots[0]!r} (their joints form a loop)"
+        )
+    return child_joints, parent_joint, roots[0]
+
+
+def _merge_bodies(links, pose, body, n: int):
+    """Mass, centre of mass and inertia about it (base frame) of each moving body, summed over
+    its links: R I R^T rotated into the base frame plus the parallel-axis term m (|d|^2 E - dd^T).
+    """
+    masses, coms, inertias = np.zeros(n), np.zeros((n, 3)), np.zeros((n, 3, 3))
+    members: list[list[str]] = [[] for _ in range(n)]
+    parts = []  # (body, mass, centre of mass, inertia about it), in the base frame
+    for link, k in body.items():
+        if k < 0:  # the base and what is fixed to it do not move
+            continue
+        members[k].append(link)
+        inertial = links[link]
+        if inertial is None:
+            continue
+        rot = pose[link][:3, :3] @ inertial.rotation
+        c = pose[link][:3, :3] @ inertial.com + pose[link][:3, 3]
+        parts.append((k, inertial.mass, c, rot @ inertial.inertia @ rot.T))
+    for k, m, c, _ in parts:
+        masses[k] += m
+        coms[k] += m * c
+    coms /= np.where(masses > 0, masses, 1.0)[:, None]
+    for k, m, c, inertia in parts:
+        d = c - coms[k]
+        inertias[k] += inertia + m * (d @ d * np.eye(3) - np.outer(d, d))
+    inertias = 0.5 * (inertias + np.swapaxes(inertias, 1, 2))  # exactly symmetric
+    return masses, coms, inertias, [sorted(m) for m in members]
 
 
 def _read(urdf) -> tuple[str, str]:
