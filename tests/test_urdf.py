@@ -11,7 +11,11 @@ import pytest
 import jaxdelay as jd
 from jaxdelay.model import load_urdf
 
-pin = pytest.importorskip("pinocchio")
+try:
+    import pinocchio as pin
+except ImportError:  # in the test extra; the tests that need no reference still run
+    pin = None
+needs_pinocchio = pytest.mark.skipif(pin is None, reason="needs pin (Pinocchio), the test extra")
 
 DATA = Path(__file__).parent / "data"
 ARM6 = DATA / "spatial_arm6.urdf"
@@ -52,6 +56,7 @@ def _compare_with_pinocchio(chain, model, states=4):
             assert err < 1e-10, f"{name} at state {s}: relative error {err:.2e}"
 
 
+@needs_pinocchio
 def test_spatial_arm_matches_pinocchio():
     """6 DOF R-R-P-R-R-R, full inertias, rpy origins, oblique and non-unit axes, fixed links with
     mass mid-chain and after the last joint, a continuous joint."""
@@ -81,6 +86,7 @@ def test_limits_and_classmethod():
     np.testing.assert_array_equal(chain.gravity, [0.0, 0.0, -1.62])
 
 
+@needs_pinocchio
 @pytest.mark.parametrize(
     "tip, locked",
     [
