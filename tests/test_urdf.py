@@ -1,6 +1,7 @@
 """URDF import: H(q), h(q, q') and forward dynamics against Pinocchio's own URDF parser and
 algorithms (crba, rnea, aba); errors for what an OpenChain cannot hold."""
 
+import re
 from pathlib import Path
 
 import jax
@@ -159,13 +160,13 @@ def test_errors_name_the_file_and_the_joint(tmp_path):
     assert load_urdf(tree, tip="c").joint_names == ("jb",)
     with pytest.raises(
         ValueError,
-        match=rf"{GRIPPER}: the tree branches at link 'palm' into joints "
+        match=re.escape(str(GRIPPER)) + r": the tree branches at link 'palm' into joints "
         r"\['finger_left_joint', 'finger_right_joint'\]",
     ):
         load_urdf(GRIPPER)  # (the camera's fixed branch does not count)
     path = tmp_path / "planar.urdf"
     path.write_text(_urdf(_joint("slide", "planar", "a", "b"), links="ab"))
-    with pytest.raises(ValueError, match=rf"{path}: joint 'slide' is of type 'planar'"):
+    with pytest.raises(ValueError, match=re.escape(f"{path}: joint 'slide' is of type 'planar'")):
         load_urdf(path)
     floating = _urdf(_joint("free", "floating", "a", "b"), _joint("j", "revolute", "b", "c"))
     with pytest.raises(ValueError, match="joint 'free' is of type 'floating'"):
