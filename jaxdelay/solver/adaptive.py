@@ -7,10 +7,14 @@ bounded by its checkpoints) over attempted steps:
    ``t1``, and to ``h <= tau`` when ``tau > 0`` (so every delayed state comes from a completed
    step: no extrapolation, no iteration).
 2. **Breakpoints** (where the solution loses smoothness): the declared jump times ``t_j`` of the
-   vector field in ``t`` (a step reference) and ``t0``, propagated to ``t_j + k tau`` for
-   ``k = 0 .. order`` (a jump in ``x^{(m)}`` at ``t_j`` becomes one in ``x^{(m+1)}`` at
-   ``t_j + tau``; after ``order`` delays it is below the method's order). A step that ends on a
-   declared jump evaluates its ``c = 1`` stages at the left limit of the jump time.
+   vector field in ``t`` (a step reference) and ``t0``, propagated to every ``t_j + k tau``,
+   ``k >= 0``. For a retarded equation a jump in ``x^{(m)}`` at ``t_j`` becomes one in
+   ``x^{(m+1)}`` at ``t_j + tau``, and after ``order`` delays it is below the method's order; but
+   when the delayed term drives a stiff, algebraically slaved component (the paper's motor
+   velocities under a delayed velocity gain) the loop behaves like a neutral equation and the
+   jump recurs at every echo, so no ``k`` is dropped (``h <= tau`` already puts a step boundary
+   in every delay interval, so this costs nothing extra). A step that ends on a declared jump
+   evaluates its ``c = 1`` stages at the left limit of the jump time.
 3. **Step.** Rodas4 (:mod:`jaxdelay.solver.rodas4`) with the exact Jacobian ``df/dx`` (plus
    ``df/dx_delayed`` when ``tau == 0``: then the problem is the ODE ``x' = f(t, x, x)``), the
    time derivative ``f_t`` through the history, and the delayed state read from the dense history
@@ -41,7 +45,7 @@ from .rodas4 import RODAS4, RosenbrockTableau, rosenbrock_step
 from .solution import RESULTS, DenseSolution
 from .step_history import StepHistory
 
-__all__ = ["adaptive_solve", "breakpoints"]
+__all__ = ["adaptive_solve", "next_breakpoint"]
 
 _SAFETY = 0.9
 _FACTOR_MIN = 0.2
@@ -50,23 +54,33 @@ _PI_BETA1 = 0.7
 _PI_BETA2 = 0.4
 
 
-def breakpoints(t0, t1, tau, jump_times, order: int):
-    """Sorted breakpoints ``t_j + k tau`` (``k = 0..order``) in ``(t0, t1]`` plus ``t1``.
+def next_breakpoint(t, t1, tau, sources, source_is_jump):
+    """The first breakpoint after ``t``: ``min(t1, min_j,k {s_j + k tau > t})``, ``k >= 0``.
 
-    Returns ``(times, is_jump)``: ``(B,)`` times (``inf`` where outside ``(t0, t1]``) and
-    whether each is a declared jump of ``f`` in ``t`` (``k = 0``).
+    ``sources``: ``(J,)`` the initial time and the declared jump times; ``k`` is unbounded, since
+    a loop whose delayed term acts on a stiff, algebraically slaved variable (a delayed velocity
+    gain on the paper's motors) carries a jump forward undamped in smoothness, delay after
+    delay. Returns ``(time, is_jump)``; ``is_jump`` when that time is a declared jump
+    (``k = 0``), so the step ending there takes the jump's left limit.
     """
-    dtype = jnp.result_type(tau)
-    jumps = jnp.asarray(jump_times, dtype).reshape(-1)
-    starts = jnp.concatenate([jnp.asarray([t0], dtype), jumps])
-    k = jnp.arange(order + 1, dtype=dtype)
-    times = starts[:, None] + k[None, :] * tau
-    is_jump = jnp.zeros_like(times, dtype=bool).at[1:, 0].set(True)
-    times, is_jump = times.reshape(-1), is_jump.reshape(-1)
-    times = jnp.concatenate([times, jnp.asarray([t1], dtype)])
-    is_jump = jnp.concatenate([is_jump, jnp.asarray([False])])
-    inside = (times > t0) & (times <= t1)
-    return jnp.where(inside, times, jnp.inf), is_jump & inside
+    positive = tau > 0.0
+    safe_tau = jnp.where(positive, tau, 1.0)
+    # k of the first echo after t, found without gradient; the time itself is s_j + k tau, so a
+    # step that lands on it moves with tau
+    k = jax.lax.stop_gradient(jnp.floor((t - sources) / safe_tau) + 1.0)
+    k = jnp.maximum(k, 0.0)
+    echo = sources + k * safe_tau
+    # an echo within rounding of t has been reached (a step onto it may land an ulp short)
+    reached = t + 1e-13 * jnp.maximum(jnp.abs(t), 1.0)
+    k = jnp.where(jax.lax.stop_gradient(echo) <= reached, k + 1.0, k)
+    echo = sources + k * safe_tau
+    # tau == 0: a jump does not propagate; only the jumps still ahead count
+    candidate = jnp.where(positive, echo, jnp.where(sources > reached, sources, jnp.inf))
+    is_jump = source_is_jump & ((k == 0.0) | ~positive)
+    i = jnp.argmin(candidate)
+    first = candidate[i]
+    at_end = t1 <= first
+    return jnp.where(at_end, t1, first), is_jump[i] & ~at_end
 
 
 class _State(eqx.Module):
@@ -141,7 +155,8 @@ def adaptive_solve(
     t0a = jnp.asarray(t0, dtype)
     t1a = jnp.asarray(t1, dtype)
     no_delay = tau == 0.0
-    bps, bp_is_jump = breakpoints(t0a, t1a, tau, jump_times, tableau.order)
+    sources = jnp.concatenate([t0a[None], jnp.asarray(jump_times, dtype).reshape(-1)])
+    source_is_jump = jnp.arange(sources.shape[0]) > 0
     rtol = jnp.asarray(rtol, dtype)
     atol = jnp.broadcast_to(jnp.asarray(atol, dtype), (n,))
 
@@ -165,9 +180,7 @@ def adaptive_solve(
         # --- step size: proposal, delay bound, next breakpoint, end ---------------------
         h = state.h
         h = jnp.where(no_delay, h, jnp.minimum(h, tau))
-        next_bp_all = jnp.where(bps > t, bps, jnp.inf)
-        i_bp = jnp.argmin(next_bp_all)
-        next_bp = next_bp_all[i_bp]
+        next_bp, next_is_jump = next_breakpoint(t, t1a, tau, sources, source_is_jump)
         on_bp = jax.lax.stop_gradient(next_bp - t <= h * (1.0 + 1e-8))
         # the controller's choice is not differentiated, but a step that lands on a breakpoint
         # t_j + k tau moves with it, so the mesh follows the kinks it was built to resolve
@@ -176,7 +189,7 @@ def adaptive_solve(
         # left limit when the step ends on a declared jump of f in t
         t_end_value = jax.lax.stop_gradient(t_end)
         ulp_below = jnp.nextafter(t_end_value, jnp.asarray(-jnp.inf, dtype)) - t_end_value
-        end_stage_time = jnp.where(on_bp & bp_is_jump[i_bp], t_end + ulp_below, t_end)
+        end_stage_time = jnp.where(on_bp & next_is_jump, t_end + ulp_below, t_end)
 
         # --- one Rodas4 step -----------------------------------------------------------
         xd0, overflow0 = delayed(history, t - tau, x)
@@ -226,9 +239,10 @@ def adaptive_solve(
         out_k2 = state.out_k2.at[i].set(step.k2, pred=accept)
         history = history.push(accept, t, h, x, step.x_new, step.k1, step.k2)
         result = state.result | jnp.where(accept & overflow, RESULTS.HISTORY_OVERFLOW, 0)
-        # a step size collapsing to rounding level: a finite-time blow-up (or an error test that
-        # cannot be met); the solution is reported as diverged from there on
-        diverged = h_next <= 1e-14 * jnp.maximum(jnp.abs(t), 1.0)
+        # a step size collapsing to rounding level, or a step that no longer advances t: a
+        # finite-time blow-up (or an error test that cannot be met); reported as diverged
+        collapsed = ~accept & (h_next <= 1e-14 * jnp.maximum(jnp.abs(t), 1.0))
+        diverged = collapsed | (accept & (t_end <= t))
         result = result | jnp.where(diverged, RESULTS.DIVERGED, 0)
         divergence_time = jnp.where(
             diverged & jnp.isinf(state.divergence_time), t, state.divergence_time
