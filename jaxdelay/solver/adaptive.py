@@ -77,10 +77,11 @@ def next_breakpoint(t, t1, tau, sources, source_is_jump):
     # tau == 0: a jump does not propagate; only the jumps still ahead count
     candidate = jnp.where(positive, echo, jnp.where(sources > reached, sources, jnp.inf))
     is_jump = source_is_jump & ((k == 0.0) | ~positive)
-    i = jnp.argmin(candidate)
-    first = candidate[i]
+    first = jnp.min(candidate)
+    # an echo of t0 can coincide with a declared jump (t_j = k tau): the jump's left limit wins
+    is_jump = jnp.any(is_jump & (jax.lax.stop_gradient(candidate) <= first + (reached - t)))
     at_end = t1 <= first
-    return jnp.where(at_end, t1, first), is_jump[i] & ~at_end
+    return jnp.where(at_end, t1, first), is_jump & ~at_end
 
 
 class _State(eqx.Module):
