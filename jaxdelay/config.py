@@ -72,6 +72,7 @@ SCHEMA: dict[str, dict[str, Key]] = {
         "patience": Key("int", 15, "early stop after this many steps without progress", lo=1),
         "rtol": Key("float", 1e-3, "relative improvement that counts as progress", lo=0.0),
         "clip_norm": Key("float", 1.0, "gradient clipping (global norm)", positive=True),
+        "checkpoint_every": Key("int", 10, "steps between optimizer.ckpt checkpoints", lo=1),
         "td_init": Key("float", 0.1, "initial derivative time Kv / Kp [s]", positive=True),
         "parametrization": Key(
             "str",

@@ -1,4 +1,8 @@
-"""Atomic file output: a reader never sees a half-written result file."""
+"""Atomic file output: a reader never sees a half-written result file.
+
+Files get the mode an ordinary ``open`` would give them (``0o666 & ~umask``, e.g. 0644 under
+umask 0022): ``mkstemp`` creates its temporary file 0600, which ``os.replace`` would keep.
+"""
 
 from __future__ import annotations
 
@@ -14,16 +18,27 @@ def atomic_open(path: str | os.PathLike, mode: str = "w"):
     """Open a temporary file beside ``path``; on success it replaces ``path`` (``os.replace``),
     on error it is removed and ``path`` is left as it was."""
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    except OSError as e:  # name the file the caller asked for, not the temporary one
+        raise type(e)(e.errno, f"cannot write {str(path)!r}: {e.strerror}") from e
     try:
         with os.fdopen(fd, mode, **({} if "b" in mode else {"encoding": "utf-8"})) as f:
             yield f
+        os.chmod(tmp, 0o666 & ~current_umask())
         os.replace(tmp, path)
     except BaseException:
         if os.path.exists(tmp):
             os.unlink(tmp)
         raise
+
+
+def current_umask() -> int:
+    """The process's umask (read by setting it and restoring it at once)."""
+    mask = os.umask(0o022)
+    os.umask(mask)
+    return mask
 
 
 def write_text_atomic(path: str | os.PathLike, text: str) -> Path:

@@ -6,9 +6,13 @@ The loop minimises ``loss(params)`` over a pytree of positive parameters (gains)
 its gradient, clips the gradient norm, skips the update when the loss or gradient is not finite
 (the NaN guard) and applies the optax update. Everything is deterministic: no randomness is used.
 
-Checkpoints (``checkpoint`` path) hold the parameters, the optimiser state, the step count and the
-loss history; they are written atomically every ``checkpoint_every`` steps and at the end, and a
-run given an existing checkpoint resumes from it.
+Checkpoints (``checkpoint`` path) hold everything the loop carries: the parameters, the optimiser
+state, the best parameters and loss, the step count, the loss history, the early-stopping counter,
+the NaN-guard count, the wall time so far and, once the loop has ended, why it ended. They are
+written atomically every ``checkpoint_every`` steps and at the end. A run given an existing
+checkpoint resumes from it and takes exactly the steps the uninterrupted run would have taken (the
+same parameters, losses and stopping step, bit for bit); a checkpoint of a finished run is
+returned as it is, without further steps.
 """
 
 from __future__ import annotations
@@ -19,6 +23,7 @@ import sys
 import time
 from collections.abc import Callable
 from pathlib import Path
+from typing import NamedTuple
 
 import equinox as eqx
 import jax
@@ -39,6 +44,7 @@ class OptimizeResult(eqx.Module):
         best_loss: loss of ``params``.  steps: steps taken in total (including resumed ones).
         stopped: why the loop ended: ``"converged"``, ``"max_steps"`` or ``"non_finite"``.
         skipped: number of steps whose update the NaN guard skipped.
+        seconds: wall time of the loop [s], summed over the sessions of a resumed run.
     """
 
     params: object
@@ -47,6 +53,7 @@ class OptimizeResult(eqx.Module):
     steps: int = eqx.field(static=True)
     stopped: str = eqx.field(static=True)
     skipped: int = eqx.field(static=True)
+    seconds: float = eqx.field(static=True, default=0.0)
 
 
 def _check_positive_tree(params):
@@ -99,18 +106,28 @@ def minimize(
     log_params = jax.tree_util.tree_map(lambda p: jnp.log(jnp.asarray(p, float)), params)
     opt_state = opt.init(log_params)
     step0, losses, best, best_loss, skipped = 0, [], log_params, np.inf, 0
+    since_best, seconds0, stopped = 0, 0.0, None
     if checkpoint is not None and Path(checkpoint).exists():
         log_params, opt_state, best, meta = _load(checkpoint, log_params, opt_state)
         step0, losses = meta["step"], meta["losses"]
         best_loss, skipped = meta["best_loss"], meta["skipped"]
+        since_best, seconds0, stopped = meta["since_best"], meta["seconds"], meta["stopped"]
+    if stopped is not None:  # the checkpoint of a finished run: nothing left to do
+        return _result(best, losses, best_loss, stopped, skipped, seconds0)
 
     def log_loss(lp):
         return loss(jax.tree_util.tree_map(jnp.exp, lp))
 
     step = eqx.filter_jit(lambda lp, state: _guarded_step(opt, log_loss, lp, state))
 
-    stopped, since_best, t_start = "max_steps", 0, time.perf_counter()
-    k = step0
+    stopped, t_start = "max_steps", time.perf_counter()
+
+    def save(step, stopped=None, seconds=None):
+        if seconds is None:
+            seconds = seconds0 + time.perf_counter() - t_start
+        state = _LoopState(step, losses, best_loss, skipped, since_best, seconds, stopped)
+        _save(checkpoint, log_params, opt_state, best, state)
+
     for k in range(step0, max_steps):
         new_lp, new_state, value, finite = step(log_params, opt_state)
         value, finite = float(value), bool(finite)
@@ -134,23 +151,30 @@ def minimize(
                 file=sys.stderr,
                 flush=True,
             )
-        if checkpoint is not None and (k + 1) % checkpoint_every == 0:
-            _save(checkpoint, log_params, opt_state, best, k + 1, losses, best_loss, skipped)
         if since_best >= patience:
             stopped = "converged"
             break
-    steps = len(losses)
-    if progress and steps > step0:
+        # the checkpoint is taken after the stopping test, so that it holds the counter the
+        # next step starts from: a run resumed from it takes the uninterrupted run's steps
+        if checkpoint is not None and (k + 1) % checkpoint_every == 0:
+            save(k + 1)
+    if progress and len(losses) > step0:
         print(file=sys.stderr)
+    seconds = seconds0 + time.perf_counter() - t_start
     if checkpoint is not None:
-        _save(checkpoint, log_params, opt_state, best, steps, losses, best_loss, skipped)
+        save(len(losses), stopped, seconds)
+    return _result(best, losses, best_loss, stopped, skipped, seconds)
+
+
+def _result(best, losses, best_loss, stopped, skipped, seconds) -> OptimizeResult:
     return OptimizeResult(
         params=jax.tree_util.tree_map(jnp.exp, best),
         losses=np.asarray(losses),
         best_loss=float(best_loss),
-        steps=steps,
+        steps=len(losses),
         stopped=stopped,
         skipped=skipped,
+        seconds=float(seconds),
     )
 
 
@@ -181,13 +205,48 @@ def _guarded_step(opt, log_loss, lp, state):
     )
 
 
-def _save(path, log_params, opt_state, best, step, losses, best_loss, skipped):
-    meta = {
-        "step": step,
-        "losses": [float(v) for v in losses],
-        "best_loss": float(best_loss),
-        "skipped": skipped,
-    }
+class _LoopState(NamedTuple):
+    """The loop's host-side counters, stored in a checkpoint's JSON header."""
+
+    step: int
+    losses: list
+    best_loss: float
+    skipped: int
+    since_best: int
+    seconds: float
+    stopped: str | None  # None while the loop has not ended
+
+
+def checkpoint_info(path: str | os.PathLike) -> dict:
+    """The JSON header of a checkpoint written by :func:`minimize`: ``step``, ``losses``,
+    ``best_loss``, ``skipped``, ``since_best`` (early-stopping counter), ``seconds`` and
+    ``stopped`` (``None`` while the run is not finished)."""
+    with open(path, "rb") as f:
+        return _read_header(f, path)
+
+
+def _read_header(f, path) -> dict:
+    raw = f.read(8)
+    size = int.from_bytes(raw, "little")
+    try:
+        if len(raw) < 8 or size > 1 << 31:
+            raise ValueError("no header")
+        meta = json.loads(f.read(size))
+        missing = [k for k in _LoopState._fields if k not in meta]
+        if missing:
+            raise ValueError(f"the header lacks {missing}: written by an older jaxdelay?")
+    except (ValueError, UnicodeDecodeError) as e:
+        raise ValueError(
+            f"checkpoint {str(path)!r} is truncated or not a jaxdelay checkpoint ({e}); "
+            "delete it to start the optimisation afresh"
+        ) from e
+    return meta
+
+
+def _save(path, log_params, opt_state, best, state: _LoopState):
+    meta = state._replace(
+        losses=[float(v) for v in state.losses], best_loss=float(state.best_loss)
+    )._asdict()
     with atomic_open(path, "wb") as f:
         header = json.dumps(meta).encode()
         f.write(len(header).to_bytes(8, "little") + header)
@@ -196,12 +255,14 @@ def _save(path, log_params, opt_state, best, step, losses, best_loss, skipped):
 
 def _load(path, log_params, opt_state):
     with open(path, "rb") as f:
-        size = int.from_bytes(f.read(8), "little")
-        meta = json.loads(f.read(size))
+        meta = _read_header(f, path)
         try:
             lp, state, best = eqx.tree_deserialise_leaves(f, (log_params, opt_state, log_params))
-        except Exception as e:  # a checkpoint of another problem (other shapes / optimiser)
-            raise ValueError(f"checkpoint {path} does not match these params/optimiser: {e}") from e
+        except Exception as e:  # another problem (other shapes / optimiser), or truncated
+            raise ValueError(
+                f"checkpoint {str(path)!r} is truncated or does not match these "
+                f"params/optimiser ({type(e).__name__}: {e}); delete it to start afresh"
+            ) from e
     return lp, state, best, meta
 
 

@@ -117,7 +117,6 @@ def _learn(run: RunDir, config, design: PDDesign, formula: dict) -> dict:
 
     def compute():
         _log(f"optimising Kp, Kv at tau = {float(design.tau)} s (adam, {o['steps']} steps max)")
-        t = time.perf_counter()
         res = learn_pd_gains(
             design,
             init,
@@ -128,6 +127,7 @@ def _learn(run: RunDir, config, design: PDDesign, formula: dict) -> dict:
             clip_norm=o["clip_norm"],
             parametrization=o["parametrization"],
             checkpoint=run.path / "optimizer.ckpt",
+            checkpoint_every=o["checkpoint_every"],
         )
         return {
             "Kp": res.params["Kp"],
@@ -136,7 +136,7 @@ def _learn(run: RunDir, config, design: PDDesign, formula: dict) -> dict:
             "best_loss": res.best_loss,
             "steps": res.steps,
             "stopped": res.stopped,
-            "seconds": time.perf_counter() - t,
+            "seconds": res.seconds,  # summed over the sessions of a resumed run
         }
 
     return run.stage("optimize", compute)
