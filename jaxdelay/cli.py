@@ -3,12 +3,16 @@
 from __future__ import annotations
 
 import argparse
+import os
 import sys
+
+from jaxdelay.io import check_output_dir
 
 
 def _reproduce(args) -> int:
     from jaxdelay.paper.reproduce import build_report
 
+    check_output_dir(args.out)
     report = build_report(args.sections, out_dir=args.out, write=True)
     md, js = report.write(args.out)
     print(f"wrote {md} and {js}")
@@ -26,6 +30,7 @@ def _stability(args) -> int:
     from jaxdelay.paper.model_stability_section import CONTROLLERS, model_stability_section
     from jaxdelay.report import Report
 
+    check_output_dir(args.out)
     if not (args.tau >= 0 and args.tau < float("inf")):
         raise ValueError(f"--tau must be a finite delay >= 0 [s]; got {args.tau}")
     names = None if args.controller is None else [args.controller]
@@ -53,6 +58,7 @@ def _design_run(args) -> int:
         if value is not None:
             overrides.append((section, key, value))
     config = resolve(args.config, overrides)
+    check_output_dir(args.out)
     metrics = getattr(runs, f"run_{args.command}")(config, args.out)
     print(f"wrote {args.out}/report.md, metrics.json, arrays.npz and figures/")
     if args.command == "compare":
@@ -186,6 +192,29 @@ def main(argv=None) -> int:
     except ValueError as e:
         print(f"jaxdelay {args.command}: error: {e}", file=sys.stderr)
         return 2
+    except OSError as e:  # a file that cannot be read or written: its path is in the message
+        print(f"jaxdelay {args.command}: error: {e}", file=sys.stderr)
+        return 1
+    except KeyboardInterrupt:
+        return _interrupted(args, hard_exit=argv is None)
+
+
+def _interrupted(args, hard_exit: bool) -> int:
+    """Ctrl-C: one line, the finished files kept (each was written atomically), exit code 130."""
+    kept = (
+        f"the finished stages in {args.out}/stages are kept; the same command resumes"
+        if args.command in _SHORTCUTS
+        else "files already written are complete"
+    )
+    print(f"\njaxdelay {args.command}: interrupted (Ctrl-C); {kept}", file=sys.stderr)
+    runs = sys.modules.get("jaxdelay.runs")
+    if runs is not None:
+        runs.release_locks()
+    if hard_exit:  # the console script: skip the interpreter's teardown, which once crashed
+        sys.stdout.flush()  # (SIGSEGV) when the interrupt came during XLA's first compile
+        sys.stderr.flush()
+        os._exit(130)
+    return 130
 
 
 if __name__ == "__main__":

@@ -13,6 +13,36 @@ import tempfile
 from pathlib import Path
 
 
+class OutputPathError(ValueError):
+    """An output path that cannot hold the results (named in the message)."""
+
+
+def check_output_dir(path: str | os.PathLike, flag: str = "--out") -> Path:
+    """Refuse, before any work, an output directory that cannot be written: ``path`` naming an
+    existing file, or a nearest existing ancestor that is a file or refuses a new file (a real
+    probe, so that read-only mounts and root count too)."""
+    path = Path(path)
+    if path.exists() and not path.is_dir():
+        raise OutputPathError(f"{flag} {str(path)!r} is an existing file, not a directory")
+    parent = path
+    while not parent.exists() and parent != parent.parent:
+        parent = parent.parent
+    if not parent.is_dir():
+        raise OutputPathError(
+            f"{flag} {str(path)!r} cannot be created: {str(parent)!r} is a file, not a directory"
+        )
+    try:
+        fd, probe = tempfile.mkstemp(dir=parent, prefix=".jaxdelay-probe.")
+        os.close(fd)
+        os.unlink(probe)
+    except OSError as e:
+        raise OutputPathError(
+            f"{flag} {str(path)!r} cannot be written: no new file can be made in "
+            f"{str(parent)!r} ({e.strerror})"
+        ) from e
+    return path
+
+
 @contextlib.contextmanager
 def atomic_open(path: str | os.PathLike, mode: str = "w"):
     """Open a temporary file beside ``path``; on success it replaces ``path`` (``os.replace``),

@@ -8,13 +8,20 @@ Each run directory holds
   instead of recomputing, and the optimiser resumes from ``optimizer.ckpt``;
 * ``metrics.json``, ``arrays.npz``, ``figures/*.png`` and ``report.md`` -- the results.
 
-A directory that holds a run with a *different* configuration is refused (nothing is written).
+A directory that holds a run with a *different* configuration is refused (nothing is written;
+the message names the differing keys), and so is a directory another live run holds (lock file
+``.lock``).
 """
 
 from __future__ import annotations
 
+import atexit
+import contextlib
+import os
+import socket
 import sys
 import time
+import tomllib
 from pathlib import Path
 
 import jax
@@ -24,7 +31,7 @@ import numpy as np
 from jaxdelay import plotting
 from jaxdelay.config import ConfigError, dumps
 from jaxdelay.design import LOSS_TERMS, PDDesign, formula_gains, learn_pd_gains, pd_design
-from jaxdelay.io import write_json_atomic, write_npz_atomic, write_text_atomic
+from jaxdelay.io import check_output_dir, write_json_atomic, write_npz_atomic, write_text_atomic
 from jaxdelay.model.presets import PAPER_Q0, paper_plant
 from jaxdelay.paper.references import AMPLITUDE, HORIZON, paper_reference
 from jaxdelay.report import Report, Section, Table
@@ -41,27 +48,48 @@ def _log(msg: str) -> None:
 
 
 class RunDir:
-    """An output directory bound to one resolved configuration (see the module docstring)."""
+    """An output directory bound to one resolved configuration (see the module docstring).
+
+    The directory is claimed for the life of the run by a lock file ``.lock`` (created with
+    ``O_EXCL``, holding the pid and host): a second run on the same directory is refused while
+    the first is alive; a lock left by a process that no longer exists (killed) is taken over.
+    The lock is released by :meth:`finish` or at interpreter exit.
+    """
 
     def __init__(self, path, command: str, config: dict):
-        self.path = Path(path)
+        self.path = check_output_dir(path)
         text = f"# jaxdelay {command}\n" + dumps(config)
         cfg = self.path / "config.toml"
-        if cfg.exists():
-            if cfg.read_text() != text:
-                raise ConfigError(
-                    f"output directory {str(self.path)!r} holds a run with another command or "
-                    "configuration; choose a new --out (or delete the directory)"
-                )
-            self.resumed = True
-        else:
-            if self.path.exists() and any(self.path.iterdir()):
-                raise ConfigError(
+        if not cfg.exists() and self.path.is_dir():
+            foreign = [f.name for f in self.path.iterdir() if f.name != LOCK]
+            if foreign:
+                raise RunDirError(
                     f"output directory {str(self.path)!r} exists and is not a jaxdelay run "
-                    f"directory (no config.toml); choose a new --out"
+                    f"directory (no config.toml; holds {sorted(foreign)[:3]}); choose a new --out"
                 )
-            write_text_atomic(cfg, text)
-            self.resumed = False
+        self._lock = _claim(self.path)
+        try:  # checked again under the lock: another run may have written it meanwhile
+            if cfg.exists():
+                old = cfg.read_text(encoding="utf-8", errors="replace")
+                if old != text:
+                    raise RunDirError(
+                        f"output directory {str(self.path)!r} holds a run with another "
+                        f"configuration ({_config_diff(old, text)}); choose a new --out "
+                        "(or delete the directory)"
+                    )
+                self.resumed = True
+            else:
+                write_text_atomic(cfg, text)
+                self.resumed = False
+        except BaseException:
+            self.release()
+            raise
+
+    def release(self) -> None:
+        """Give up the claim on the directory (idempotent)."""
+        if self._lock is not None:
+            _release(self._lock)
+            self._lock = None
 
     def stage(self, name: str, compute) -> dict:
         """Arrays of the stage ``name``: loaded if done before, else computed and saved."""
@@ -77,6 +105,92 @@ class RunDir:
         write_json_atomic(self.path / "metrics.json", metrics)
         write_npz_atomic(self.path / "arrays.npz", arrays)
         write_text_atomic(self.path / "report.md", report.to_markdown())
+        self.release()
+
+
+class RunDirError(ConfigError):
+    """An output directory that cannot take this run (named in the message)."""
+
+
+LOCK = ".lock"
+_HELD: set[Path] = set()  # lock files of this process, released at exit (and on Ctrl-C)
+
+
+def _pid_alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:  # alive, another user's
+        return True
+    return True
+
+
+def _claim(path: Path) -> Path:
+    """Create ``path/.lock`` atomically (``O_EXCL``) or refuse with the holder's pid."""
+    path.mkdir(parents=True, exist_ok=True)
+    lock = path / LOCK
+    me = f"{os.getpid()} {socket.gethostname()}\n"
+    for _ in range(3):
+        try:
+            fd = os.open(lock, os.O_CREAT | os.O_EXCL | os.O_WRONLY, 0o644)
+        except FileExistsError:
+            try:
+                pid_text, _, host = lock.read_text().strip().partition(" ")
+                pid = int(pid_text)
+            except (OSError, ValueError):  # being written, or gone: look again
+                time.sleep(0.05)
+                continue
+            if host == socket.gethostname() and not _pid_alive(pid):
+                # stale: its process is gone (killed). Rename first, so that of two runs
+                # taking it over only one succeeds; the loser sees the winner's new lock.
+                with contextlib.suppress(FileNotFoundError):
+                    os.rename(lock, path / f"{LOCK}.stale.{os.getpid()}")
+                    os.unlink(path / f"{LOCK}.stale.{os.getpid()}")
+                    _log(f"note: took over the stale lock of process {pid} (no longer running)")
+                continue
+            raise RunDirError(
+                f"output directory {str(path)!r} is in use by another jaxdelay run (pid {pid} "
+                f"on {host}; lock file {str(lock)!r}); wait for it to finish or choose another "
+                "--out"
+            ) from None
+        with os.fdopen(fd, "w") as f:
+            f.write(me)
+        _HELD.add(lock)
+        return lock
+    raise RunDirError(f"could not claim output directory {str(path)!r} (lock file {str(lock)!r})")
+
+
+def _release(lock: Path) -> None:
+    _HELD.discard(lock)
+    with contextlib.suppress(FileNotFoundError):
+        os.unlink(lock)
+
+
+@atexit.register
+def release_locks() -> None:
+    """Release every run directory this process holds (at exit, and by the CLI on Ctrl-C)."""
+    for lock in list(_HELD):
+        _release(lock)
+
+
+def _config_diff(old: str, new: str) -> str:
+    """The keys in which two stored configurations differ, e.g. ``optimize.steps: 60 -> 80``."""
+    head = lambda t: t.split("\n", 1)[0].removeprefix("# jaxdelay ").strip()  # noqa: E731
+    if head(old) != head(new):
+        return f"command {head(old)!r}, not {head(new)!r}"
+    try:
+        a, b = tomllib.loads(old), tomllib.loads(new)
+    except tomllib.TOMLDecodeError as e:
+        return f"its config.toml is not valid TOML: {e}"
+    keys = sorted({(s, k) for c in (a, b) for s, t in c.items() for k in t})
+    get = lambda c, s, k: c.get(s, {}).get(k, "(absent)")  # noqa: E731
+    diff = [
+        f"{s}.{k}: {get(a, s, k)!r} there, {get(b, s, k)!r} now"
+        for s, k in keys
+        if get(a, s, k) != get(b, s, k)
+    ]
+    return "; ".join(diff[:4]) + (f"; {len(diff) - 4} more" if len(diff) > 4 else "")
 
 
 # ---------------------------------------------------------------------------------------------
@@ -338,17 +452,46 @@ def _slug(s: str) -> str:
 
 
 def _sweep_summary(taus, sw: dict, tau_c: float) -> dict:
+    """Summary of one gain set's sweep. The tracking range is taken over the delays whose
+    simulation finished only (a failed one has no meaningful error); the failed ones are counted
+    and listed. Stability figures (linearised loop, no simulation) skip non-finite values."""
     stable = np.asarray(sw["stable"], bool)
+    failed = np.asarray(sw["failed"], bool)
     first_unstable = taus[~stable][0] if (~stable).any() else np.inf
+    tracking = np.asarray(sw["tracking"], float).mean(axis=1)[~failed]
+    finite_max = lambda x: float(np.max(x[np.isfinite(x)])) if np.isfinite(x).any() else np.nan  # noqa: E731
     return {
         "critical_delay": tau_c,
         "first_unstable_grid_delay": float(first_unstable),
-        "tracking_mean_min": float(np.min(sw["tracking"].mean(axis=1))),
-        "tracking_mean_max": float(np.max(sw["tracking"].mean(axis=1))),
-        "abscissa_max": float(np.max(sw["abscissa"])),
-        "theorem1_horizon_max": float(np.max(sw["theorem1_horizon"])),
-        "failed_simulations": int(np.sum(sw["failed"])),
+        "tracking_mean_min": float(np.min(tracking)) if tracking.size else np.nan,
+        "tracking_mean_max": float(np.max(tracking)) if tracking.size else np.nan,
+        "abscissa_max": finite_max(np.asarray(sw["abscissa"], float)),
+        "theorem1_horizon_max": finite_max(np.asarray(sw["theorem1_horizon"], float)),
+        "failed_simulations": int(np.sum(failed)),
+        "failed_delays": np.asarray(taus)[failed].tolist(),
     }
+
+
+def _sweep_finding(name: str, m: dict, num: int) -> str:
+    ok = num - m["failed_simulations"]
+    if ok:
+        ise = (
+            f"mean ISE {m['tracking_mean_min']:.4g} to {m['tracking_mean_max']:.4g} over the "
+            f"{ok} of {num} delays whose simulation finished"
+        )
+    else:
+        ise = f"no simulation of the {num} delays finished (no tracking error)"
+    failed = (
+        f"; {m['failed_simulations']} failed simulations (tau = "
+        f"{np.round(m['failed_delays'], 4).tolist()} s; rerun with a smaller dt)"
+        if m["failed_simulations"]
+        else "; no failed simulation"
+    )
+    return (
+        f"{name}: critical delay {m['critical_delay']:.4g} s (first unstable grid delay "
+        f"{m['first_unstable_grid_delay']:.4g} s); {ise}; Theorem 1 horizon at most "
+        f"{m['theorem1_horizon_max']:.3g} s{failed}."
+    )
 
 
 def run_sweep(config: dict, out) -> dict:
@@ -441,12 +584,7 @@ def run_sweep(config: dict, out) -> dict:
     ]
     sec = Section("sweep", f"Delay sweep over {len(taus)} delays")
     for n, m in metrics["gain_sets"].items():
-        sec.findings.append(
-            f"{n}: critical delay {m['critical_delay']:.4g} s (first unstable grid delay "
-            f"{m['first_unstable_grid_delay']:.4g} s); mean ISE {m['tracking_mean_min']:.4g} to "
-            f"{m['tracking_mean_max']:.4g}; Theorem 1 horizon at most "
-            f"{m['theorem1_horizon_max']:.3g} s; {m['failed_simulations']} failed simulations."
-        )
+        sec.findings.append(_sweep_finding(n, m, len(taus)))
     g = metrics["gain_map"]
     sec.findings.append(
         f"(Kp, Kv) map at tau = {g['tau']} s: {g['stable_points']} of "

@@ -38,7 +38,11 @@ def _cli(out):
 
 def _env(tmp_path):
     # a shared persistent compilation cache: the second and third runs skip the compile
-    return {**os.environ, "JAX_PLATFORMS": "cpu", "JAX_COMPILATION_CACHE_DIR": str(tmp_path / "xla")}
+    return {
+        **os.environ,
+        "JAX_PLATFORMS": "cpu",
+        "JAX_COMPILATION_CACHE_DIR": str(tmp_path / "xla"),
+    }
 
 
 def _run(out, env):
