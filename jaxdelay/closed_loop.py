@@ -21,6 +21,11 @@ from jaxdelay.model.plant import Plant, join_state, split_state
 from jaxdelay.reference.base import AbstractReference
 from jaxdelay.solver import RESULTS, ROS2, SolverFailedError, solve_dde
 
+#: a loop state component beyond this (SI units: rad, m, rad/s, m/s, A) counts as diverged. The
+#: paper's robot moves O(0.01-1) rad or m at O(1-100) rad/s with currents of O(1-10) A, so 1e8 is
+#: six orders of magnitude past any state a stable loop reaches, and far below float64 overflow.
+DIVERGENCE_BOUND = 1e8
+
 
 class ClosedLoop(eqx.Module):
     """The vector field F(t, y, y_delayed, args) of the delayed loop (``args`` is unused)."""
@@ -93,7 +98,7 @@ class Simulation(eqx.Module):
         code = int(jnp.max(self.result))
         if code != RESULTS.SUCCESSFUL:
             raise SolverFailedError(
-                f"simulation failed: {RESULTS.describe(code)} (first non-finite state at "
+                f"simulation failed: {RESULTS.describe(code)} (first diverged state at "
                 f"t = {float(jnp.min(self.divergence_time))} s)"
             )
         return self
@@ -110,6 +115,7 @@ def simulate(
     x0=None,
     method: str = "ros2",
     max_delay: float | None = None,
+    divergence_bound: float | None = DIVERGENCE_BOUND,
 ) -> Simulation:
     """Simulate the delayed closed loop from t = 0 to ``t1`` with a constant history.
 
@@ -123,6 +129,8 @@ def simulate(
             cheaper per step and under ``grad``; stable while the stiff actuator modes do not
             change much with the configuration), ``"rk4"``, or a stepper instance.
         max_delay: static bound on tau (see :func:`jaxdelay.solve_dde`).
+        divergence_bound: a state component beyond it flags the run as diverged
+            (``RESULTS.BOUND_EXCEEDED``; default :data:`DIVERGENCE_BOUND`; ``None``: off).
 
     Returns:
         A :class:`Simulation`. Voltages are recomputed on the grid from the stored states, the
@@ -138,7 +146,9 @@ def simulate(
     y0 = jnp.concatenate([x0, jnp.zeros(controller.state_size)])
     if method == "ros2-frozen":
         method = ROS2(jacobian=jax.jacfwd(lambda y: loop(0.0, y, y0))(y0))
-    sol = solve_dde(loop, y0, tau, t1, dt, method=method, max_delay=max_delay)
+    sol = solve_dde(
+        loop, y0, tau, t1, dt, method=method, max_delay=max_delay, divergence_bound=divergence_bound
+    )
     return _post_process(loop, sol.ts, sol.xs, y0, sol.tau, sol.result, sol.divergence_time)
 
 

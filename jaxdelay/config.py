@@ -21,6 +21,10 @@ __all__ = ["REFERENCES", "SCHEMA", "ConfigError", "Key", "dumps", "parse_overrid
 REFERENCES = ("step", "sinusoid", "cartesian", "step-reversed", "sinusoid-fast")
 
 
+#: fewest simulation steps a horizon may be cut into (problem.dt, problem.eval_dt, sweep.dt)
+MIN_STEPS = 10
+
+
 class ConfigError(ValueError):
     """A configuration that cannot be run; the message names the key."""
 
@@ -205,8 +209,14 @@ def resolve(path: str | Path | None = None, overrides=()) -> dict:
         ("problem", "t1", "eval_dt"),
         ("sweep", "t1", "dt"),
     ):
-        if out[section][dt] > out[section][t1]:
-            _fail(f"{section}.{dt}", f"must be <= {section}.{t1} = {out[section][t1]}")
+        # at least MIN_STEPS steps per horizon: fewer would train or evaluate on a trajectory
+        # of a handful of points (dt = t1 once gave a single step and a loss of 3e-10)
+        if out[section][dt] > out[section][t1] / MIN_STEPS * (1 + 1e-12):
+            _fail(
+                f"{section}.{dt}",
+                f"must be <= {section}.{t1} / {MIN_STEPS} = {out[section][t1] / MIN_STEPS:g} "
+                f"(at least {MIN_STEPS} steps over the horizon), got {out[section][dt]!r}",
+            )
     return out
 
 

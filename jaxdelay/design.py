@@ -101,10 +101,12 @@ class PDDesign(eqx.Module):
         return eqx.tree_at(lambda d: d.tau, self, jnp.asarray(tau, float))
 
     def loop(self, gains) -> ClosedLoop:
+        _check_gain_keys(gains)
         return ClosedLoop(self.plant, DelayedPD(gains["Kp"], gains["Kv"]), self.reference)
 
     def simulate(self, gains, dt: float | None = None):
         """The delayed closed loop with these gains (``dt`` overrides the design's step)."""
+        _check_gain_keys(gains)
         return simulate(
             self.plant,
             DelayedPD(gains["Kp"], gains["Kv"]),
@@ -182,6 +184,16 @@ class PDDesign(eqx.Module):
         return self.loss(gains)
 
 
+def _check_gain_keys(gains) -> None:
+    keys = list(gains) if isinstance(gains, dict) else []
+    missing = sorted({"Kp", "Kv"} - set(keys))
+    if missing:
+        raise ValueError(
+            "gains must be a dict with keys 'Kp' and 'Kv' (each (n,) or a number); missing "
+            f"{missing} (got {type(gains).__name__} with keys {keys})"
+        )
+
+
 def pd_design(
     plant: Plant,
     reference: AbstractReference,
@@ -221,7 +233,13 @@ def pd_design(
     t1, dt = float(check_positive(t1, "t1")), float(check_positive(dt, "dt"))
     if dt > t1:
         raise ValueError(f"dt must be <= t1; got dt = {dt}, t1 = {t1}")
-    scale = np.broadcast_to(np.asarray(scale, float), (n,)).copy()
+    try:
+        scale = np.broadcast_to(np.asarray(scale, float), (n,)).copy()
+    except (TypeError, ValueError):
+        raise ValueError(
+            f"scale must be a number or one amplitude per joint, shape ({n},); got "
+            f"{np.shape(scale) if not isinstance(scale, str) else repr(scale)}"
+        ) from None
     if not np.all(np.isfinite(scale) & (scale > 0)):
         raise ValueError(f"scale must be finite and > 0 for every joint; got {scale.tolist()}")
     weights = {"tracking": 1.0} if weights is None else dict(weights)
@@ -229,13 +247,15 @@ def pd_design(
     if unknown:
         raise ValueError(f"unknown loss terms {sorted(unknown)}; allowed: {list(LOSS_TERMS)}")
     for k, w in weights.items():
-        if not (np.isfinite(float(w)) and float(w) >= 0):
+        if isinstance(w, bool) or not isinstance(w, int | float | np.number | np.ndarray):
+            raise ValueError(f"weights[{k!r}] must be a finite number >= 0; got {w!r}")
+        if np.ndim(w) != 0 or not (np.isfinite(float(w)) and float(w) >= 0):
             raise ValueError(f"weights[{k!r}] must be a finite number >= 0; got {w!r}")
     if not any(float(w) > 0 for w in weights.values()):
         raise ValueError(f"at least one weight must be > 0; got {weights}")
     check_delay(t_final, "t_final")
     check_delay(abscissa_target, "abscissa_target")
-    if int(N) < 4:
+    if isinstance(N, bool) or not isinstance(N, int | np.integer) or N < 4:
         raise ValueError(f"N must be an integer >= 4; got {N!r}")
     max_delay = tau if max_delay is None else float(max_delay)
     if not (np.isfinite(max_delay) and max_delay >= tau):

@@ -14,9 +14,9 @@ import numpy as np
 from .history import ConstantHistory, RingHistory
 from .rk4 import RK4
 from .ros2 import ROS2
-from .solution import RESULTS, Solution
+from .solution import RESULTS, Solution, diverged, divergence_flags
 from .stepper import AbstractStepper
-from .validate import check_inputs
+from .validate import check_divergence_bound, check_inputs
 
 __all__ = ["solve_dde", "METHODS"]
 
@@ -45,6 +45,7 @@ def _solve(
     buffer_size: int,
     segment: int,
     max_delay: float,
+    divergence_bound: float = math.inf,
 ):
     x0 = jnp.asarray(past(jnp.asarray(t0, dtype)), dtype)
     n = x0.shape[0]
@@ -85,7 +86,7 @@ def _solve(
         active = k < n_steps
         # padded steps past t1 (k >= n_steps) keep the state: no spurious divergence
         x_new = jnp.where(active, x_new, x)
-        finite = jnp.all(jnp.isfinite(x_new))
+        finite = ~diverged(x_new, divergence_bound)  # non-finite, or beyond the bound
         t_new = t0 + (k + 1).astype(dtype) * h
         t_div = jnp.where(jnp.isinf(t_div) & ~finite & active, t_new, t_div)
         return (x_new, (xb, fb), (x, f_k), t_div), x_new
@@ -104,7 +105,7 @@ def _solve(
     )
     xs = jnp.concatenate([x0[None], xs.reshape(n_seg * segment, n)[:n_steps]], axis=0)
     ts = t0 + h * jnp.arange(n_steps + 1, dtype=dtype)
-    result = jnp.where(jnp.isinf(t_div), RESULTS.SUCCESSFUL, RESULTS.DIVERGED)
+    result = divergence_flags(xs, divergence_bound)
     result = result | jnp.where(tau_ok, 0, RESULTS.DELAY_OUT_OF_RANGE)
     return Solution(
         ts=ts,
@@ -128,6 +129,7 @@ def solve_dde(
     t0: float = 0.0,
     max_delay: float | None = None,
     checkpoint_every: int | None = None,
+    divergence_bound: float | None = None,
 ) -> Solution:
     """Solve ``x'(t) = f(t, x(t), x(t - tau), args)`` on ``[t0, t1]`` with a fixed step.
 
@@ -157,6 +159,9 @@ def solve_dde(
             ``ceil(sqrt(N M))``, M the buffer length. Reverse-mode memory is about
             ``N / checkpoint_every`` ring buffers plus ``checkpoint_every`` steps of
             residuals.
+        divergence_bound: static float > 0 or ``None``: a state with a component beyond it
+            in absolute value counts as diverged (``RESULTS.BOUND_EXCEEDED``), so that a
+            blow-up is flagged before it overflows; ``None``: only non-finite states count.
 
     Returns:
         :class:`Solution` with ``ts`` ``(N+1,)``, ``xs`` ``(N+1, n)``, ``result`` and
@@ -204,4 +209,5 @@ def solve_dde(
         buffer_size=buffer_size,
         segment=segment,
         max_delay=max_delay,
+        divergence_bound=check_divergence_bound(divergence_bound),
     )

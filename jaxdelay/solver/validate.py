@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import warnings
 from collections.abc import Callable
 
 import jax
@@ -11,7 +12,7 @@ import numpy as np
 
 from .stepper import AbstractStepper
 
-__all__ = ["is_concrete", "check_inputs"]
+__all__ = ["check_divergence_bound", "check_inputs", "is_concrete"]
 
 
 def is_concrete(x) -> bool:
@@ -32,6 +33,16 @@ def _static_float(value, name: str) -> float:
     if not math.isfinite(out):
         raise ValueError(f"{name} must be finite, got {out}.")
     return out
+
+
+def check_divergence_bound(bound) -> float:
+    """``None`` (no bound: only non-finite states count as divergence) or a float > 0."""
+    if bound is None:
+        return math.inf
+    bound = _static_float(bound, "divergence_bound")
+    if not bound > 0:
+        raise ValueError(f"divergence_bound must be > 0 (or None), got {bound}.")
+    return bound
 
 
 def check_inputs(
@@ -64,6 +75,19 @@ def check_inputs(
         raise ValueError(f"dt must be > 0, got {dt}.")
     if t1 <= t0:
         raise ValueError(f"t1 must be > t0 (t0={t0}), got t1={t1}.")
+    # the rule: dt may shrink to fit the span (h = (t1 - t0) / ceil((t1 - t0) / dt)), but a dt
+    # larger than the span would silently become a single step of another size
+    if dt > (t1 - t0) * (1 + 1e-12):
+        raise ValueError(
+            f"dt must be <= t1 - t0 = {t1 - t0} (at least one whole step in the span), got dt={dt}."
+        )
+    if jnp.result_type(float) != jnp.float64:
+        warnings.warn(
+            "solve_dde: float64 is disabled, so the solve runs in float32 (about 7 digits; the "
+            "paper's stiff actuators need float64); enable it with "
+            "jax.config.update('jax_enable_x64', True) before creating arrays.",
+            stacklevel=3,
+        )
 
     # --- tau and max_delay -----------------------------------------------------------
     if jnp.shape(tau) != ():

@@ -11,6 +11,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from jaxdelay.model._checks import warn_if_float32
+
 __all__ = ["check_delay", "check_k", "check_positive", "check_system", "concrete_value"]
 
 
@@ -49,6 +51,7 @@ def check_system(A0, A1) -> tuple[jax.Array, jax.Array]:
         )
     _check_finite("A0", A0)
     _check_finite("A1", A1)
+    warn_if_float32("stability (spectral abscissa, Theorem 1, critical delay)")
     dtype = jnp.result_type(float)
     return jnp.asarray(A0, dtype=dtype), jnp.asarray(A1, dtype=dtype)
 
