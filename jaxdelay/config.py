@@ -177,9 +177,14 @@ def resolve(path: str | Path | None = None, overrides=()) -> dict:
         if not path.is_file():
             raise ConfigError(f"config file {str(path)!r} does not exist")
         try:
-            given = tomllib.loads(path.read_text())
+            given = tomllib.loads(path.read_text(encoding="utf-8"))
         except tomllib.TOMLDecodeError as e:
             raise ConfigError(f"config file {str(path)!r} is not valid TOML: {e}") from e
+        except UnicodeDecodeError as e:
+            raise ConfigError(
+                f"config file {str(path)!r} is not UTF-8 text (byte {e.start}: {e.reason}); "
+                "TOML files are UTF-8"
+            ) from e
     given = {s: dict(v) if isinstance(v, dict) else v for s, v in given.items()}
     for section, key, value in overrides:
         given.setdefault(section, {})

@@ -118,7 +118,8 @@ def test_bad_sweep_input_names_the_parameter(design):
 def test_sharded_sweep_matches_single_device_on_a_forced_four_device_mesh():
     """Four forced CPU devices. XLA's multi-device CPU runtime hung (no progress, no error) once
     in about six runs on a loaded 2-core machine, and always with 2 forced devices, although the
-    program has no collectives; a run that exceeds its timeout is retried once."""
+    program has no collectives; it now runs on one thread pinned to one core (see below), and a
+    run that exceeds its timeout is still retried once, so the test ends within 5 minutes."""
     script = SLIDE + textwrap.dedent("""
         import jax, jax.numpy as jnp, numpy as np
         jax.config.update("jax_enable_x64", True)
@@ -139,15 +140,26 @@ def test_sharded_sweep_matches_single_device_on_a_forced_four_device_mesh():
         assert size == 7 and len(out["abscissa"].sharding.device_set) == 4
         print("SHARDED-OK")
     """)
+    # The stall looks like XLA:CPU's shared thread pool wedging when several forced devices
+    # run work that itself asks the pool for threads (as reported for vmapped graphs in
+    # PyAutoLabs/PyAutoFit#1530: a pool of one never hung). So: no multi-threaded Eigen, one
+    # intra-op thread, and the process pinned to one core (XLA sizes its pools by affinity).
     env = {
         **os.environ,
-        "XLA_FLAGS": "--xla_force_host_platform_device_count=4",
+        "XLA_FLAGS": "--xla_force_host_platform_device_count=4 "
+        "--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1",
         "JAX_PLATFORMS": "cpu",
     }
+    one_core = sorted(os.sched_getaffinity(0))[:1]
     for attempt in range(2):
         try:
             r = subprocess.run(
-                [sys.executable, "-c", script], env=env, capture_output=True, text=True, timeout=240
+                [sys.executable, "-c", script],
+                env=env,
+                capture_output=True,
+                text=True,
+                timeout=150,
+                preexec_fn=lambda: os.sched_setaffinity(0, one_core),
             )
             break
         except subprocess.TimeoutExpired:
