@@ -10,10 +10,8 @@ from __future__ import annotations
 import json
 import os
 import re
-import signal
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import jax.numpy as jnp
@@ -23,7 +21,7 @@ import pytest
 from jaxdelay import cli
 from jaxdelay.config import ConfigError, parse_override, resolve
 from jaxdelay.io import OutputPathError, check_output_dir, write_json_atomic
-from jaxdelay.optimize import checkpoint_info, minimize
+from jaxdelay.optimize import minimize
 from jaxdelay.runs import RunDir, RunDirError, _sweep_finding, _sweep_summary
 from jaxdelay.solver import RESULTS, solve_dde
 
@@ -337,32 +335,10 @@ def test_a_blow_up_before_overflow_is_a_failure_with_its_time():
     assert int(free.result) == RESULTS.SUCCESSFUL
 
 
-def test_ctrl_c_is_one_line_keeps_the_checkpoint_and_exits_130(tmp_path):
-    """SIGINT to a real `jaxdelay optimize` once its first checkpoint exists."""
-    out = tmp_path / "run"
-    args = ["--steps", "200", "--set", "problem.t1=0.3", "--set", "problem.dt=0.01",
-            "--set", "problem.eval_dt=0.01", "--set", "objective.N=8",
-            "--set", "optimize.checkpoint_every=1"]  # fmt: skip
-    env = {**os.environ, "JAX_PLATFORMS": "cpu"}
-    p = subprocess.Popen(
-        [sys.executable, "-m", "jaxdelay.cli", "optimize", "--out", str(out), *args],
-        env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-    )  # fmt: skip
-    deadline = time.monotonic() + 240
-    try:
-        while not (out / "optimizer.ckpt").exists():
-            assert p.poll() is None, p.communicate()[1][-2000:]
-            assert time.monotonic() < deadline, "no checkpoint within 240 s"
-            time.sleep(0.05)
-        p.send_signal(signal.SIGINT)
-        _, err = p.communicate(timeout=60)
-    finally:
-        if p.poll() is None:
-            p.kill()
-            p.wait(timeout=30)
-    assert p.returncode == 130, err[-2000:]
-    last = [line for line in err.replace("\r", "\n").splitlines() if line.strip()]
-    assert "Traceback" not in err and "interrupted (Ctrl-C)" in last[-1], err[-2000:]
-    info = checkpoint_info(out / "optimizer.ckpt")  # the finished steps are kept
-    assert info["step"] >= 1 and info["stopped"] is None
-    assert not (out / ".lock").exists()  # the directory is free for the rerun
+def test_readme_table_lists_these_cases():
+    text = (Path(__file__).parent.parent / "README.md").read_text()
+    section = text.split("### What happens when...", 1)[1].split("\n## ", 1)[0]
+    rows = [r.split(" | ") for r in section.splitlines() if r.startswith("| ") and "---" not in r]
+    listed = {r[0].removeprefix("| ") for r in rows if r[-1].strip(" |") == "test_failures.py"}
+    assert len(rows) - 1 >= 40
+    assert {c[0] for c in RAISES + CLI} <= listed

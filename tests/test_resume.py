@@ -36,13 +36,15 @@ def _cli(out):
     return [sys.executable, "-m", "jaxdelay.cli", "optimize", "--out", str(out), *ARGS]
 
 
-def _env(tmp_path):
-    # a shared persistent compilation cache: the second and third runs skip the compile
-    return {
-        **os.environ,
-        "JAX_PLATFORMS": "cpu",
-        "JAX_COMPILATION_CACHE_DIR": str(tmp_path / "xla"),
-    }
+@pytest.fixture(scope="module")
+def xla_cache(tmp_path_factory):
+    """A persistent compilation cache shared by this file's runs: after the first run, the
+    others load the compiled loss step and evaluation instead of compiling them again."""
+    return tmp_path_factory.mktemp("xla-cache")
+
+
+def _env(cache):
+    return {**os.environ, "JAX_PLATFORMS": "cpu", "JAX_COMPILATION_CACHE_DIR": str(cache)}
 
 
 def _run(out, env):
@@ -87,8 +89,8 @@ def _flatten(d, prefix=""):
     return out
 
 
-def test_sigkilled_run_resumed_during_a_plateau_equals_the_uninterrupted_run(tmp_path):
-    env = _env(tmp_path)
+def test_sigkilled_run_resumed_during_a_plateau_equals_the_uninterrupted_run(xla_cache, tmp_path):
+    env = _env(xla_cache)
     whole, cut = tmp_path / "whole", tmp_path / "cut"
     _run(whole, env)
     ref = json.loads((whole / "metrics.json").read_text())
@@ -150,3 +152,32 @@ def test_truncated_checkpoint_is_named(tmp_path):
         ckpt.write_bytes(data[:cut])
         with pytest.raises(ValueError, match=r"opt\.ckpt.*truncated"):
             minimize(_loss, {"x": jnp.ones(2)}, max_steps=3, checkpoint=ckpt, progress=False)
+
+
+def test_ctrl_c_is_one_line_keeps_the_checkpoint_and_exits_130(xla_cache, tmp_path):
+    """SIGINT to a real `jaxdelay optimize` once its first checkpoint exists (the same loss as
+    above, so that the compiled step comes from the shared cache)."""
+    out = tmp_path / "run"
+    args = [*ARGS, "--set", "optimize.checkpoint_every=1"]  # the last --set wins
+    p = subprocess.Popen(
+        [sys.executable, "-m", "jaxdelay.cli", "optimize", "--out", str(out), *args],
+        env=_env(xla_cache), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+    )  # fmt: skip
+    deadline = time.monotonic() + TIMEOUT
+    try:
+        while not (out / "optimizer.ckpt").exists():
+            assert p.poll() is None, p.communicate()[1][-2000:]
+            assert time.monotonic() < deadline, "no checkpoint within 240 s"
+            time.sleep(0.05)
+        p.send_signal(signal.SIGINT)
+        _, err = p.communicate(timeout=60)
+    finally:
+        if p.poll() is None:
+            p.kill()
+            p.wait(timeout=30)
+    assert p.returncode == 130, err[-2000:]
+    last = [line for line in err.replace("\r", "\n").splitlines() if line.strip()]
+    assert "Traceback" not in err and "interrupted (Ctrl-C)" in last[-1], err[-2000:]
+    info = checkpoint_info(out / "optimizer.ckpt")  # the finished steps are kept
+    assert info["step"] >= 1 and info["stopped"] is None
+    assert not (out / ".lock").exists()  # the directory is free for the rerun
