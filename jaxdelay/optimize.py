@@ -11,8 +11,9 @@ state, the best parameters and loss, the step count, the loss history, the early
 the NaN-guard count, the wall time so far and, once the loop has ended, why it ended. They are
 written atomically every ``checkpoint_every`` steps and at the end. A run given an existing
 checkpoint resumes from it and takes exactly the steps the uninterrupted run would have taken (the
-same parameters, losses and stopping step, bit for bit); a checkpoint of a finished run is
-returned as it is, without further steps.
+same parameters, losses and stopping step, bit for bit); a checkpoint of a run that converged
+or gave up on non-finite losses is returned as it is, without further steps (one that ran out of
+steps goes on when given a larger ``max_steps``).
 """
 
 from __future__ import annotations
@@ -112,7 +113,9 @@ def minimize(
         step0, losses = meta["step"], meta["losses"]
         best_loss, skipped = meta["best_loss"], meta["skipped"]
         since_best, seconds0, stopped = meta["since_best"], meta["seconds"], meta["stopped"]
-    if stopped is not None:  # the checkpoint of a finished run: nothing left to do
+    # a run that converged or gave up is finished; one that ran out of steps goes on if given
+    # a larger max_steps, as if its budget had been larger from the start
+    if stopped in ("converged", "non_finite"):
         return _result(best, losses, best_loss, stopped, skipped, seconds0)
 
     def log_loss(lp):

@@ -20,6 +20,7 @@ import contextlib
 import os
 import socket
 import sys
+import threading
 import time
 import tomllib
 from pathlib import Path
@@ -50,8 +51,8 @@ def _log(msg: str) -> None:
 class RunDir:
     """An output directory bound to one resolved configuration (see the module docstring).
 
-    The directory is claimed for the life of the run by a lock file ``.lock`` (created with
-    ``O_EXCL``, holding the pid and host): a second run on the same directory is refused while
+    The directory is claimed for the life of the run by a lock file ``.lock`` (created
+    atomically, holding the pid and host): a second run on the same directory is refused while
     the first is alive; a lock left by a process that no longer exists (killed) is taken over.
     The lock is released by :meth:`finish` or at interpreter exit.
     """
@@ -61,7 +62,7 @@ class RunDir:
         text = f"# jaxdelay {command}\n" + dumps(config)
         cfg = self.path / "config.toml"
         if not cfg.exists() and self.path.is_dir():
-            foreign = [f.name for f in self.path.iterdir() if f.name != LOCK]
+            foreign = [f.name for f in self.path.iterdir() if not _ours(f.name)]
             if foreign:
                 raise RunDirError(
                     f"output directory {str(self.path)!r} exists and is not a jaxdelay run "
@@ -74,7 +75,8 @@ class RunDir:
                 if old != text:
                     raise RunDirError(
                         f"output directory {str(self.path)!r} holds a run with another "
-                        f"configuration ({_config_diff(old, text)}); choose a new --out "
+                        f"command or configuration ({_config_diff(old, text)}); choose a new "
+                        "--out "
                         "(or delete the directory)"
                     )
                 self.resumed = True
@@ -116,6 +118,16 @@ LOCK = ".lock"
 _HELD: set[Path] = set()  # lock files of this process, released at exit (and on Ctrl-C)
 
 
+def _ours(name: str) -> bool:
+    """Files another run may have in a directory it is just claiming: its lock, the write probe
+    of :func:`check_output_dir` and the temporary file of an atomic write."""
+    return (
+        name == LOCK
+        or name.startswith(".jaxdelay-probe.")
+        or (name.startswith(".") and name.endswith(".tmp"))
+    )
+
+
 def _pid_alive(pid: int) -> bool:
     try:
         os.kill(pid, 0)
@@ -127,26 +139,37 @@ def _pid_alive(pid: int) -> bool:
 
 
 def _claim(path: Path) -> Path:
-    """Create ``path/.lock`` atomically (``O_EXCL``) or refuse with the holder's pid."""
+    """Create ``path/.lock`` atomically or refuse with the holder's pid."""
     path.mkdir(parents=True, exist_ok=True)
     lock = path / LOCK
     me = f"{os.getpid()} {socket.gethostname()}\n"
-    for _ in range(3):
+    # the lock is written beside and hard-linked into place: link() fails if the name exists
+    # (as O_EXCL does), and a reader never sees a lock file without its pid
+    tmp = path / f".lock.{os.getpid()}.{threading.get_ident()}.tmp"
+    tmp.write_text(me)
+    try:
+        return _link_lock(path, lock, tmp)
+    finally:
+        tmp.unlink()
+
+
+def _link_lock(path: Path, lock: Path, tmp: Path) -> Path:
+    for _ in range(5):
         try:
-            fd = os.open(lock, os.O_CREAT | os.O_EXCL | os.O_WRONLY, 0o644)
+            os.link(tmp, lock)
         except FileExistsError:
             try:
                 pid_text, _, host = lock.read_text().strip().partition(" ")
                 pid = int(pid_text)
-            except (OSError, ValueError):  # being written, or gone: look again
+            except (OSError, ValueError):  # gone meanwhile (released or taken over): again
                 time.sleep(0.05)
                 continue
             if host == socket.gethostname() and not _pid_alive(pid):
                 # stale: its process is gone (killed). Rename first, so that of two runs
                 # taking it over only one succeeds; the loser sees the winner's new lock.
                 with contextlib.suppress(FileNotFoundError):
-                    os.rename(lock, path / f"{LOCK}.stale.{os.getpid()}")
-                    os.unlink(path / f"{LOCK}.stale.{os.getpid()}")
+                    os.rename(lock, tmp.with_suffix(".stale.tmp"))
+                    os.unlink(tmp.with_suffix(".stale.tmp"))
                     _log(f"note: took over the stale lock of process {pid} (no longer running)")
                 continue
             raise RunDirError(
@@ -154,8 +177,6 @@ def _claim(path: Path) -> Path:
                 f"on {host}; lock file {str(lock)!r}); wait for it to finish or choose another "
                 "--out"
             ) from None
-        with os.fdopen(fd, "w") as f:
-            f.write(me)
         _HELD.add(lock)
         return lock
     raise RunDirError(f"could not claim output directory {str(path)!r} (lock file {str(lock)!r})")

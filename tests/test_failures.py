@@ -12,6 +12,7 @@ import os
 import re
 import subprocess
 import sys
+import threading
 from pathlib import Path
 
 import jax.numpy as jnp
@@ -342,3 +343,30 @@ def test_readme_table_lists_these_cases():
     listed = {r[0].removeprefix("| ") for r in rows if r[-1].strip(" |") == "test_failures.py"}
     assert len(rows) - 1 >= 40
     assert {c[0] for c in RAISES + CLI} <= listed
+
+
+def test_racing_runs_on_one_directory_one_wins_the_others_are_told_it_is_in_use(tmp_path):
+    """Eight claims at once on each of 10 fresh directories (threads of this process, so the
+    winner's pid is alive): one claim succeeds, every other is refused as in use, never as 'not a
+    jaxdelay run directory' (which is what the losers of such a race used to read)."""
+    cfg = resolve()
+    for i in range(10):
+        path = tmp_path / f"run{i}"
+        barrier = threading.Barrier(8)
+        won, lost = [], []
+
+        def claim(path=path, barrier=barrier, won=won, lost=lost):
+            barrier.wait()
+            try:
+                won.append(RunDir(path, "optimize", cfg))
+            except RunDirError as e:
+                lost.append(str(e))
+
+        threads = [threading.Thread(target=claim) for _ in range(8)]
+        for t in threads:
+            t.start()
+        for t in threads:
+            t.join(timeout=30)
+        assert len(won) == 1 and len(lost) == 7, (won, lost)
+        assert all("in use by another jaxdelay run" in m for m in lost), lost
+        won[0].release()
