@@ -370,3 +370,33 @@ def test_racing_runs_on_one_directory_one_wins_the_others_are_told_it_is_in_use(
         assert len(won) == 1 and len(lost) == 7, (won, lost)
         assert all("in use by another jaxdelay run" in m for m in lost), lost
         won[0].release()
+
+
+def test_a_step_that_does_not_divide_the_span_is_shrunk_to_fit():
+    """The adopted rule: dt > t1 - t0 is refused; a dt that does not divide the span becomes
+    h = (t1 - t0) / ceil((t1 - t0) / dt) <= dt, reported in ``Solution.dt``."""
+    sol = solve_dde(_decay, jnp.ones(1), 0.1, 1.0, 0.3)
+    assert sol.dt == 0.25 and sol.ts.shape == (5,)
+
+
+@pytest.mark.parametrize(
+    "call",
+    [
+        "solve_dde(lambda t, x, xd, a: -xd, jnp.ones(1), 0.1, 1.0, 0.1)",
+        "spectral_abscissa(-jnp.eye(2), 0.1 * jnp.eye(2), 0.1)",
+    ],
+    ids=["solve_dde", "spectral_abscissa"],
+)
+def test_float32_is_announced(call):
+    """With x64 off the solver and the stability layer warn (as the model does); the warning is
+    made an error, so that nothing is compiled."""
+    script = (
+        "import warnings; warnings.simplefilter('error')\n"
+        "import jax.numpy as jnp\n"
+        "from jaxdelay.solver import solve_dde\n"
+        "from jaxdelay.stability import spectral_abscissa\n" + call
+    )
+    env = {**os.environ, "JAX_ENABLE_X64": "0", "JAX_PLATFORMS": "cpu"}
+    r = subprocess.run([sys.executable, "-c", script], env=env, capture_output=True, text=True,
+                       timeout=120)  # fmt: skip
+    assert r.returncode != 0 and "float64 is disabled" in r.stderr, r.stderr[-2000:]

@@ -48,7 +48,10 @@ def _env(cache):
 
 
 def _run(out, env):
-    r = subprocess.run(_cli(out), env=env, capture_output=True, text=True, timeout=TIMEOUT)
+    r = subprocess.run(
+        _cli(out), env=env, capture_output=True, text=True, timeout=TIMEOUT,
+        preexec_fn=lambda: os.umask(0o022),
+    )  # fmt: skip
     assert r.returncode == 0, r.stderr[-3000:]
 
 
@@ -111,6 +114,12 @@ def test_sigkilled_run_resumed_during_a_plateau_equals_the_uninterrupted_run(xla
     assert not differ, {k: (a[k], b[k]) for k in differ}
     # the wall time is summed over both sessions, not only the one after the resume
     assert got["optimizer"]["seconds"] > info["seconds"] > 0
+    # under umask 0022 every file of a run is readable by all (mkstemp alone gives 0600)
+    modes = {str(f.relative_to(cut)): oct(f.stat().st_mode & 0o777) for f in cut.rglob("*")
+             if f.is_file()}  # fmt: skip
+    assert "optimizer.ckpt" in modes and "stages/optimize.npz" in modes
+    assert set(modes.values()) == {"0o644"}, modes
+    assert not (cut / ".lock").exists()
     with np.load(whole / "arrays.npz") as x, np.load(cut / "arrays.npz") as y:
         assert x.files == y.files
         for k in x.files:
