@@ -17,6 +17,8 @@ from __future__ import annotations
 
 import atexit
 import contextlib
+import contextvars
+import functools
 import os
 import socket
 import sys
@@ -69,6 +71,8 @@ class RunDir:
                     f"directory (no config.toml; holds {sorted(foreign)[:3]}); choose a new --out"
                 )
         self._lock = _claim(self.path)
+        if _OPENED.get() is not None:
+            _OPENED.get().append(self)
         try:  # checked again under the lock: another run may have written it meanwhile
             if cfg.exists():
                 old = cfg.read_text(encoding="utf-8", errors="replace")
@@ -115,6 +119,26 @@ class RunDirError(ConfigError):
 
 
 LOCK = ".lock"
+_OPENED: contextvars.ContextVar[list | None] = contextvars.ContextVar("run_dirs", default=None)
+
+
+def _releasing(run):
+    """``run_*`` releases the directories it claimed when it returns or raises (so that a
+    failed run in a long-lived process, a notebook say, does not keep its directory locked)."""
+
+    @functools.wraps(run)
+    def wrapper(*args, **kwargs):
+        token = _OPENED.set([])
+        try:
+            return run(*args, **kwargs)
+        finally:
+            for d in _OPENED.get():
+                d.release()
+            _OPENED.reset(token)
+
+    return wrapper
+
+
 _HELD: set[Path] = set()  # lock files of this process, released at exit (and on Ctrl-C)
 
 
@@ -330,6 +354,7 @@ def _per_joint_table(caption, names, metrics_by_set: dict, n: int) -> Table:
 # jaxdelay optimize
 
 
+@_releasing
 def run_optimize(config: dict, out) -> dict:
     """Learn Kp, Kv at ``problem.tau`` on ``problem.reference``; compare with eq. (19)."""
     plant, q0 = _plant_and_q0(config)
@@ -515,6 +540,7 @@ def _sweep_finding(name: str, m: dict, num: int) -> str:
     )
 
 
+@_releasing
 def run_sweep(config: dict, out) -> dict:
     """Delay sweep of the eq. (19) (and learned) gains, critical delays, (Kp, Kv) map and
     per-delay re-optimisation."""
@@ -686,6 +712,7 @@ def run_sweep(config: dict, out) -> dict:
 # jaxdelay compare
 
 
+@_releasing
 def run_compare(config: dict, out) -> dict:
     """Learned (at ``problem.tau`` on ``problem.reference``) vs eq. (19) gains on every metric,
     on every reference of ``compare.references``, and over a delay sweep."""

@@ -400,3 +400,18 @@ def test_float32_is_announced(call):
     r = subprocess.run([sys.executable, "-c", script], env=env, capture_output=True, text=True,
                        timeout=120)  # fmt: skip
     assert r.returncode != 0 and "float64 is disabled" in r.stderr, r.stderr[-2000:]
+
+
+def test_a_run_that_fails_midway_frees_its_directory(tmp_path, monkeypatch):
+    """In a long-lived process (a notebook), a failed run must not keep its directory locked."""
+    from jaxdelay import runs
+
+    def fail(*args):
+        raise RuntimeError("boom")
+
+    monkeypatch.setattr(runs, "formula_gains", fail)  # called right after the claim
+    with pytest.raises(RuntimeError, match="boom"):
+        runs.run_optimize(resolve(), tmp_path / "run")
+    assert (tmp_path / "run" / "config.toml").exists()
+    assert not (tmp_path / "run" / ".lock").exists()
+    RunDir(tmp_path / "run", "optimize", resolve()).release()  # the rerun may claim it
