@@ -48,10 +48,11 @@ def _env(cache):
 
 
 def _run(out, env):
-    r = subprocess.run(
-        _cli(out), env=env, capture_output=True, text=True, timeout=TIMEOUT,
-        preexec_fn=lambda: os.umask(0o022),
-    )  # fmt: skip
+    old = os.umask(0o022)  # inherited by the child (a preexec_fn would fork a threaded process)
+    try:
+        r = subprocess.run(_cli(out), env=env, capture_output=True, text=True, timeout=TIMEOUT)
+    finally:
+        os.umask(old)
     assert r.returncode == 0, r.stderr[-3000:]
 
 

@@ -5,6 +5,7 @@ import os
 import subprocess
 import sys
 import textwrap
+import warnings
 
 import jax
 import jax.numpy as jnp
@@ -150,19 +151,20 @@ def test_sharded_sweep_matches_single_device_on_a_forced_four_device_mesh():
         "--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1",
         "JAX_PLATFORMS": "cpu",
     }
-    one_core = sorted(os.sched_getaffinity(0))[:1]
+    # pinned in the child before JAX starts (a preexec_fn would fork this threaded process)
+    pin = f"import os; os.sched_setaffinity(0, {{{min(os.sched_getaffinity(0))}}})\n"
     for attempt in range(2):
         try:
             r = subprocess.run(
-                [sys.executable, "-c", script],
+                [sys.executable, "-c", pin + script],
                 env=env,
                 capture_output=True,
                 text=True,
                 timeout=150,
-                preexec_fn=lambda: os.sched_setaffinity(0, one_core),
             )
             break
         except subprocess.TimeoutExpired:
             if attempt == 1:
                 raise
+            warnings.warn("sharded-sweep subprocess timed out after 150 s; retrying", stacklevel=1)
     assert "SHARDED-OK" in r.stdout, r.stderr[-3000:]
