@@ -21,6 +21,11 @@ from jaxdelay.model.plant import Plant, join_state, split_state
 from jaxdelay.reference.base import AbstractReference
 from jaxdelay.solver import RESULTS, ROS2, SolverFailedError, solve_dde
 
+#: a loop state component beyond this (SI units: rad, m, rad/s, m/s, A) counts as diverged. The
+#: paper's robot moves O(0.01-1) rad or m at O(1-100) rad/s with currents of O(1-10) A, so 1e8 is
+#: six orders of magnitude past any state a stable loop reaches, and far below float64 overflow.
+DIVERGENCE_BOUND = 1e8
+
 
 class ClosedLoop(eqx.Module):
     """The vector field F(t, y, y_delayed, args) of the delayed loop (``args`` is unused)."""
@@ -96,7 +101,7 @@ class Simulation(eqx.Module):
         code = int(jnp.max(self.result))
         if code != RESULTS.SUCCESSFUL:
             raise SolverFailedError(
-                f"simulation failed: {RESULTS.describe(code)} (first non-finite state at "
+                f"simulation failed: {RESULTS.describe(code)} (first diverged state at "
                 f"t = {float(jnp.min(self.divergence_time))} s)"
             )
         return self
@@ -118,6 +123,7 @@ def simulate(
     max_delay: float | None = None,
     max_steps: int = 4096,
     history_steps: int = 1024,
+    divergence_bound: float | None = DIVERGENCE_BOUND,
 ) -> Simulation:
     """Simulate the delayed closed loop from t = 0 to ``t1`` with a constant history.
 
@@ -140,6 +146,8 @@ def simulate(
         max_delay: static bound on a traced tau for fixed steps (see :func:`jaxdelay.solve_dde`).
         max_steps, history_steps: adaptive steps: bounds on step attempts and on the stored
             history (see :func:`jaxdelay.solve_dde`).
+        divergence_bound: a state component beyond it flags the run as diverged
+            (``RESULTS.BOUND_EXCEEDED``; default :data:`DIVERGENCE_BOUND`; ``None``: off).
 
     Returns:
         A :class:`Simulation`. Voltages are recomputed at the output times from the stored
@@ -168,12 +176,15 @@ def simulate(
             max_steps=max_steps,
             history_steps=history_steps,
             max_delay=max_delay,
+            divergence_bound=divergence_bound,
         )
         return _post_process(loop, sol.ts, sol.xs, y0, sol, sol.dense)
     method = "ros2" if method is None else method
     if method == "ros2-frozen":
         method = ROS2(jacobian=jax.jacfwd(lambda y: loop(0.0, y, y0))(y0))
-    sol = solve_dde(loop, y0, tau, t1, dt, method=method, max_delay=max_delay)
+    sol = solve_dde(
+        loop, y0, tau, t1, dt, method=method, max_delay=max_delay, divergence_bound=divergence_bound
+    )
     return _post_process(loop, sol.ts, sol.xs, y0, sol, None)
 
 

@@ -21,6 +21,10 @@ __all__ = ["REFERENCES", "SCHEMA", "ConfigError", "Key", "dumps", "parse_overrid
 REFERENCES = ("step", "sinusoid", "cartesian", "step-reversed", "sinusoid-fast")
 
 
+#: fewest simulation steps a horizon may be cut into (problem.dt, problem.eval_dt, sweep.dt)
+MIN_STEPS = 10
+
+
 class ConfigError(ValueError):
     """A configuration that cannot be run; the message names the key."""
 
@@ -72,6 +76,7 @@ SCHEMA: dict[str, dict[str, Key]] = {
         "patience": Key("int", 15, "early stop after this many steps without progress", lo=1),
         "rtol": Key("float", 1e-3, "relative improvement that counts as progress", lo=0.0),
         "clip_norm": Key("float", 1.0, "gradient clipping (global norm)", positive=True),
+        "checkpoint_every": Key("int", 10, "steps between optimizer.ckpt checkpoints", lo=1),
         "td_init": Key("float", 0.1, "initial derivative time Kv / Kp [s]", positive=True),
         "parametrization": Key(
             "str",
@@ -172,9 +177,14 @@ def resolve(path: str | Path | None = None, overrides=()) -> dict:
         if not path.is_file():
             raise ConfigError(f"config file {str(path)!r} does not exist")
         try:
-            given = tomllib.loads(path.read_text())
+            given = tomllib.loads(path.read_text(encoding="utf-8"))
         except tomllib.TOMLDecodeError as e:
             raise ConfigError(f"config file {str(path)!r} is not valid TOML: {e}") from e
+        except UnicodeDecodeError as e:
+            raise ConfigError(
+                f"config file {str(path)!r} is not UTF-8 text (byte {e.start}: {e.reason}); "
+                "TOML files are UTF-8"
+            ) from e
     given = {s: dict(v) if isinstance(v, dict) else v for s, v in given.items()}
     for section, key, value in overrides:
         given.setdefault(section, {})
@@ -204,8 +214,14 @@ def resolve(path: str | Path | None = None, overrides=()) -> dict:
         ("problem", "t1", "eval_dt"),
         ("sweep", "t1", "dt"),
     ):
-        if out[section][dt] > out[section][t1]:
-            _fail(f"{section}.{dt}", f"must be <= {section}.{t1} = {out[section][t1]}")
+        # at least MIN_STEPS steps per horizon: fewer would train or evaluate on a trajectory
+        # of a handful of points (dt = t1 once gave a single step and a loss of 3e-10)
+        if out[section][dt] > out[section][t1] / MIN_STEPS * (1 + 1e-12):
+            _fail(
+                f"{section}.{dt}",
+                f"must be <= {section}.{t1} / {MIN_STEPS} = {out[section][t1] / MIN_STEPS:g} "
+                f"(at least {MIN_STEPS} steps over the horizon), got {out[section][dt]!r}",
+            )
     return out
 
 

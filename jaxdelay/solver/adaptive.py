@@ -147,6 +147,7 @@ def adaptive_solve(
     max_steps: int,
     history_steps: int,
     dt0=None,
+    divergence_bound: float = float("inf"),
     tableau: RosenbrockTableau = RODAS4,
 ) -> AdaptiveOutput:
     """The adaptive loop (see the module docstring); call it inside ``jit``."""
@@ -244,7 +245,10 @@ def adaptive_solve(
         # finite-time blow-up (or an error test that cannot be met); reported as diverged
         collapsed = ~accept & (h_next <= 1e-14 * jnp.maximum(jnp.abs(t), 1.0))
         diverged = collapsed | (accept & (t_end <= t))
+        beyond = accept & (jnp.max(jnp.abs(step.x_new)) > divergence_bound)
         result = result | jnp.where(diverged, RESULTS.DIVERGED, 0)
+        result = result | jnp.where(beyond, RESULTS.BOUND_EXCEEDED, 0)
+        diverged = diverged | beyond
         divergence_time = jnp.where(
             diverged & jnp.isinf(state.divergence_time), t, state.divergence_time
         )

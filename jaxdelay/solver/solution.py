@@ -9,7 +9,14 @@ import numpy as np
 
 from .rodas4 import dense_output
 
-__all__ = ["RESULTS", "DenseSolution", "Solution", "SolverFailedError"]
+__all__ = [
+    "RESULTS",
+    "DenseSolution",
+    "Solution",
+    "SolverFailedError",
+    "diverged",
+    "divergence_flags",
+]
 
 
 class RESULTS:
@@ -21,9 +28,12 @@ class RESULTS:
     - ``DELAY_OUT_OF_RANGE = 2``: the (traced) delay was negative or larger than
       ``max_delay``; it was clipped to ``[0, max_delay]``, so the trajectory is the
       solution for the clipped delay, not the requested one.
-    - ``HISTORY_OVERFLOW = 4`` (adaptive steps): a delayed state older than the stored
+    - ``BOUND_EXCEEDED = 4``: a state's largest component passed ``divergence_bound``
+      (``max_i |x_i| > bound``) while still finite: divergence before overflow.
+      :attr:`Solution.divergence_time` is the first grid time of either kind of divergence.
+    - ``HISTORY_OVERFLOW = 8`` (adaptive steps): a delayed state older than the stored
       window of ``history_steps`` steps was needed; raise ``history_steps``.
-    - ``MAX_STEPS_REACHED = 8`` (adaptive steps): ``max_steps`` step attempts did not reach
+    - ``MAX_STEPS_REACHED = 16`` (adaptive steps): ``max_steps`` step attempts did not reach
       ``t1``; the solution is valid up to the last accepted step.
 
     Flags combine with bitwise or, e.g. ``3`` = both.
@@ -32,8 +42,9 @@ class RESULTS:
     SUCCESSFUL = 0
     DIVERGED = 1
     DELAY_OUT_OF_RANGE = 2
-    HISTORY_OVERFLOW = 4
-    MAX_STEPS_REACHED = 8
+    BOUND_EXCEEDED = 4
+    HISTORY_OVERFLOW = 8
+    MAX_STEPS_REACHED = 16
 
     @staticmethod
     def describe(code: int) -> str:
@@ -46,11 +57,29 @@ class RESULTS:
             parts.append("diverged (non-finite state)")
         if code & RESULTS.DELAY_OUT_OF_RANGE:
             parts.append("delay outside [0, max_delay] (clipped)")
+        if code & RESULTS.BOUND_EXCEEDED:
+            parts.append("diverged (state beyond divergence_bound)")
         if code & RESULTS.HISTORY_OVERFLOW:
             parts.append("delayed state older than the stored history (raise history_steps)")
         if code & RESULTS.MAX_STEPS_REACHED:
             parts.append("max_steps reached before t1 (raise max_steps or loosen rtol)")
         return ", ".join(parts)
+
+
+def diverged(x, bound) -> jax.Array:
+    """True where the state ``x`` (last axis: components) is non-finite or has a component
+    beyond ``bound`` in absolute value (the two kinds of divergence of :class:`RESULTS`)."""
+    return ~jnp.all(jnp.isfinite(x), axis=-1) | (jnp.max(jnp.abs(x), axis=-1) > bound)
+
+
+def divergence_flags(xs, bound) -> jax.Array:
+    """The :class:`RESULTS` divergence flags of a trajectory ``xs`` ``(N+1, n)``: ``DIVERGED``
+    if a state is non-finite, ``BOUND_EXCEEDED`` if a finite state passed ``bound``."""
+    finite = jnp.all(jnp.isfinite(xs), axis=-1)
+    beyond = finite & (jnp.max(jnp.abs(jnp.where(finite[:, None], xs, 0.0)), axis=-1) > bound)
+    return jnp.where(jnp.all(finite), 0, RESULTS.DIVERGED) | jnp.where(
+        jnp.any(beyond), RESULTS.BOUND_EXCEEDED, 0
+    )
 
 
 class SolverFailedError(RuntimeError):
@@ -102,8 +131,9 @@ class Solution(eqx.Module):
             by repeating the final point (so ``ts[-1]``, ``xs[-1]`` are always the last state).
         xs: states at ``ts``, shape ``(K, n)``; ``xs[0]`` is ``history(t0)``.
         result: int32 bit flags, see :class:`RESULTS` (``0`` = success).
-        divergence_time: first time at which a state was non-finite (or the adaptive step
-            size collapsed); ``inf`` if never (always finite or ``inf``, never NaN).
+        divergence_time: first time at which a state was non-finite or beyond
+            ``divergence_bound`` (or the adaptive step size collapsed); ``inf`` if never
+            (always finite or ``inf``, never NaN).
         tau: the delay used (after clipping to ``[0, max_delay]``).
         dt: the step actually taken, ``(t1 - t0) / N`` with ``N = ceil((t1 - t0)/dt)``;
             ``None`` for adaptive steps.
@@ -144,7 +174,7 @@ class Solution(eqx.Module):
             t_div = float(np.asarray(self.divergence_time).reshape(-1)[first])
             where = "" if result.ndim == 0 else f" ({bad.size} of {result.size} batch members)"
             raise SolverFailedError(
-                f"solve_dde failed{where}: {RESULTS.describe(code)}; first non-finite state "
+                f"solve_dde failed{where}: {RESULTS.describe(code)}; first diverged state "
                 f"at t = {t_div} (inf = none)."
             )
         return self
