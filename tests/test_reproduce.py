@@ -75,7 +75,7 @@ def test_simulation_section_short(tmp_path):
         t_joint=1.5,
         t_path=1.0,
         dt=5e-3,
-        check_dt=False,
+        check_tolerance=False,
     )
     for fig in sec.figures:
         assert (tmp_path / fig).stat().st_size > 10_000

@@ -53,10 +53,13 @@ def simulation_section(
     t_joint: float = 10.0,
     t_path: float = 20.0,
     dt: float = 1e-3,
-    check_dt: bool = True,
+    rtol: float = 1e-6,
+    check_tolerance: bool = True,
 ) -> Section:
     """Simulate the loop for the step, sinusoid and Cartesian references at tau = 0 and ``tau``.
 
+    Adaptive Rodas4 at ``rtol`` (atol ``1e-3 rtol`` in m, rad, m/s, rad/s), output every ``dt``
+    seconds; ``check_tolerance`` reruns one loop at ``rtol / 10`` and reports the difference.
     Writes ``figures/fig5..fig8*.png`` and ``simulation.npz`` into ``out_dir``.
     """
     out_dir = Path(out_dir)
@@ -69,13 +72,17 @@ def simulation_section(
 
     counter = iter(range(1, 100))
 
-    def run(ctrl, ref, t1, delay, step=dt, start=x0):
+    def run(ctrl, ref, t1, delay, tol=rtol, start=x0):
         t = time.perf_counter()
-        sim = simulate(plant, ctrl, ref, delay, t1, step, x0=start, max_delay=tau)
+        grid = jnp.linspace(0.0, t1, round(t1 / dt) + 1)
+        sim = simulate(
+            plant, ctrl, ref, delay, t1, x0=start, rtol=tol, atol=1e-3 * tol, saveat=grid
+        )
         sim = sim.raise_if_failed()
         print(
             f"  simulation {next(counter)}: {type(ctrl).__name__}, {type(ref).__name__}, "
-            f"tau = {delay} s, {t1} s at dt = {step} s ({time.perf_counter() - t:.1f} s)",
+            f"tau = {delay} s, {t1} s, rtol {tol:g}: {int(sim.num_steps)} steps "
+            f"({time.perf_counter() - t:.1f} s)",
             file=sys.stderr,
             flush=True,
         )
@@ -154,17 +161,17 @@ def simulation_section(
         rows.append(Row(f"||x - x0||^2 at t = {t_joint} s, {k}", None, float(v[-1]), "m^2, rad^2"))
     write_npz_atomic(out_dir / "simulation.npz", {k: np.asarray(v) for k, v in arrays.items()})
 
-    if check_dt:
+    if check_tolerance:
         coarse = results["step", "PID", tau]
-        fine = run(ctrls["PID"], refs["step"], t_joint, tau, step=dt / 4)
-        diff = float(jnp.max(jnp.abs(fine.q[::4] - coarse.q)))
+        fine = run(ctrls["PID"], refs["step"], t_joint, tau, tol=rtol / 10)
+        diff = float(jnp.max(jnp.abs(fine.q - coarse.q) / amp))
         rows.append(
             Row(
-                f"step, PID, tau = {tau} s: max |q(dt) - q(dt/4)|, dt = {dt} s",
+                f"step, PID, tau = {tau} s: max |q(rtol) - q(rtol/10)| / amplitude, rtol = {rtol}",
                 None,
                 diff,
-                "m or rad",
-                note="ROS2 (L-stable) at the paper's stiff actuators",
+                "1",
+                note="adaptive Rodas4 (L-stable) at the paper's stiff actuators",
             )
         )
 
@@ -192,7 +199,9 @@ def simulation_section(
         title="Simulation: the delayed closed loop (Figs. 5-8)",
         text=(
             f"Paper plant (Tables 1-2), initial state at rest at q0 with a constant history, "
-            f"latency tau in the measured q and q'. ROS2 (L-stable Rosenbrock) at dt = {dt} s. "
+            f"latency tau in the measured q and q'. Adaptive Rodas4 (L-stable Rosenbrock, order 4) at "
+            f"rtol {rtol} (atol {1e-3 * rtol:g}), stepping onto the step's jump and its echoes "
+            f"t_j + k tau, output every {dt} s. "
             "Controllers, both with a 5 rad/s bandwidth without delay: PID on voltages with "
             "Kp = 5 N_v C_E, Ki = 5 Kp / 4, Kv = 0; the proposed delayed computed torque (eq. 17 "
             "through eq. 20, exact model) with Kp = 25 1/s^2, Kv = 10 1/s. Table 4's gains are not "
