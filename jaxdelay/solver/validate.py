@@ -85,7 +85,7 @@ def check_inputs(
         raise ValueError(f"t1 must be > t0 (t0={t0}), got t1={t1}.")
     # the rule: dt may shrink to fit the span (h = (t1 - t0) / ceil((t1 - t0) / dt)), but a dt
     # larger than the span would silently become a single step of another size
-    if dt > (t1 - t0) * (1 + 1e-12):
+    if not adaptive and dt > (t1 - t0) * (1 + 1e-12):
         raise ValueError(
             f"dt must be <= t1 - t0 = {t1 - t0} (at least one whole step in the span), got dt={dt}."
         )
