@@ -64,7 +64,10 @@ class RunDir:
         text = f"# jaxdelay {command}\n" + dumps(config)
         cfg = self.path / "config.toml"
         if not cfg.exists() and self.path.is_dir():
-            foreign = [f.name for f in self.path.iterdir() if not _ours(f.name)]
+            # config.toml itself may appear meanwhile (a racing run that just claimed it)
+            foreign = [
+                f.name for f in self.path.iterdir() if not _ours(f.name) and f.name != cfg.name
+            ]
             if foreign:
                 raise RunDirError(
                     f"output directory {str(self.path)!r} exists and is not a jaxdelay run "
