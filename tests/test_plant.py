@@ -61,7 +61,9 @@ def test_constant_voltage_reaches_actuator_steady_velocity(t1):
     plant = Plant(paper_chain(gravity=(0.0, 0.0, 0.0)), paper_motors(), transfer=[t1, 1, 1, 1, 1])
     U = 2.0
     u = jnp.asarray([U, 0.0, 0.0, 0.0, 0.0])
-    dt, steps = 1e-7, 2000  # the joint time constant is ~5e-6 s: 40 time constants
+    # joint 1's time constant is ~5e-6 s: 40 of them. dt must keep RK4 stable for joint 5 too
+    # (a22 = -4.2e7 1/s), whose roundoff-level coupling (1e-13) would otherwise blow up.
+    dt, steps = 2e-8, 10_000
 
     def step(x, _):
         k1 = plant(x, u)

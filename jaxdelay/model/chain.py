@@ -55,7 +55,8 @@ def rotation(axis: Array, angle: Array) -> Array:
         [[0.0, -axis[2], axis[1]], [axis[2], 0.0, -axis[0]], [-axis[1], axis[0], 0.0]],
         dtype=axis.dtype,
     )
-    return jnp.eye(3, dtype=axis.dtype) + jnp.sin(angle) * k + (1.0 - jnp.cos(angle)) * (k @ k)
+    eye = jnp.eye(3, dtype=axis.dtype)
+    return eye + jnp.sin(angle) * k + (1.0 - jnp.cos(angle)) * _matmul(k, k)
 
 
 class Kinematics(eqx.Module):
@@ -162,32 +163,52 @@ class OpenChain(eqx.Module):
         """Number of joints (degrees of freedom)."""
         return len(self.joint_types)
 
-    def forward_kinematics(self, q: Array) -> Kinematics:
-        """Positions and orientations of every link frame at configuration ``q`` ``(n,)``."""
+    def _check_q(self, q: Array) -> None:
         if jnp.shape(q) != (self.n,):
             raise ValueError(f"q must have shape ({self.n},); got shape {jnp.shape(q)}")
+
+    def _frames(self, q: Array):
+        """Per link i: orientation R_i, link origin p_i, joint point o_i and world joint axis a_i.
+
+        ``p_i`` is where link i's vectors start (``o_i`` moved by ``q_i a_i`` for a prismatic
+        joint); ``a_i = R_{i-1} axes[i]`` (the axis is fixed in link i-1). Python lists of length
+        n, unrolled at trace time (n is static and small).
+        """
+        self._check_q(q)
         origin = self.base
         rot = jnp.eye(3, dtype=self.base.dtype)
-        origins, rotations, coms = [origin], [], []
+        rots, link_origins, joint_points, world_axes = [], [], [], []
         for i, jt in enumerate(self.joint_types):
-            axis_world = rot @ self.axes[i]
+            axis_world = _matvec(rot, self.axes[i])
             if jt == PRISMATIC:
-                link_base = origin + q[i] * axis_world
+                link_origin = origin + q[i] * axis_world
             else:
-                link_base = origin
-                rot = rot @ rotation(self.axes[i], q[i])
-            coms.append(link_base + rot @ self.com_offsets[i])
-            origin = link_base + rot @ self.link_vectors[i]
-            origins.append(origin)
-            rotations.append(rot)
-        return Kinematics(jnp.stack(origins), jnp.stack(rotations), jnp.stack(coms))
+                link_origin = origin
+                rot = _matmul(rot, rotation(self.axes[i], q[i]))
+            rots.append(rot)
+            link_origins.append(link_origin)
+            joint_points.append(origin)
+            world_axes.append(axis_world)
+            origin = link_origin + _matvec(rot, self.link_vectors[i])
+        return rots, link_origins, joint_points, world_axes, origin
+
+    def forward_kinematics(self, q: Array) -> Kinematics:
+        """Positions and orientations of every link frame at configuration ``q`` ``(n,)``."""
+        rots, link_origins, joint_points, _, end = self._frames(q)
+        rotations = jnp.stack(rots)
+        com = jnp.stack(link_origins) + _matvec(rotations, self.com_offsets)
+        return Kinematics(jnp.stack([*joint_points, end]), rotations, com)
 
     def end_effector(self, q: Array) -> Array:
         """End-effector position ``(3,)`` [m] at configuration ``q``."""
         return self.forward_kinematics(q).end_effector
 
     def kinetic_energy(self, q: Array, qd: Array) -> Array:
-        """T(q, q') [J]: translational energy of each centre of mass plus rotational energy."""
+        """T(q, q') [J]: translational energy of each centre of mass plus rotational energy.
+
+        Computed from the forward kinematics by a JVP (not from the recursions below), so that
+        it stays an independent check of them.
+        """
         kin, dkin = jax.jvp(self.forward_kinematics, (q,), (qd,))
         v = dkin.com
         # body-frame angular velocity: hat(w_b) = R^T R'
@@ -202,36 +223,249 @@ class OpenChain(eqx.Module):
         com = self.forward_kinematics(q).com
         return -jnp.sum(self.masses * (com @ self.gravity))
 
-    def inertia_matrix(self, q: Array) -> Array:
-        """H(q) of eq. (8), ``(n, n)`` [kg or kg m^2]: the Hessian of T with respect to q'.
+    def _spatial(self, q: Array):
+        """Joint axes and link inertias as spatial quantities about the base origin.
 
-        Computed from the kinematic Jacobians (autodiff of the forward kinematics),
-        H = sum_i m_i Jv_i^T Jv_i + Jw_i^T I_i Jw_i, which is that Hessian term by term and
-        compiles faster than differentiating T twice.
+        Returns ``(S, inertia)``: ``S = (S_w, S_v)``, each ``(n, 3)``, joint i's motion axis
+        (Pluecker coordinates at the base origin: ``(a_i, o_i x a_i)`` revolute, ``(0, a_i)``
+        prismatic); ``inertia = (m, m c, J_o)``, each link's mass ``(n,)``, first moment
+        ``(n, 3)`` and rotational inertia about the base origin ``(n, 3, 3)``.
         """
-        kin = self.forward_kinematics(q)
-        jac = jax.jacfwd(self.forward_kinematics)(q)
-        jv = jac.com  # (links, 3, n)
-        w_hat = jnp.einsum("lji,ljkn->likn", kin.rotations, jac.rotations)
-        jw = jnp.stack([w_hat[:, 2, 1], w_hat[:, 0, 2], w_hat[:, 1, 0]], axis=1)  # (links, 3, n)
-        translational = jnp.einsum("l,lin,lim->nm", self.masses, jv, jv)
-        rotational = jnp.einsum("lin,lij,ljm->nm", jw, self.inertias, jw)
-        return translational + rotational
+        rots, link_origins, joint_points, world_axes, _ = self._frames(q)
+        s_w, s_v = [], []
+        for jt, a, o in zip(self.joint_types, world_axes, joint_points):
+            if jt == PRISMATIC:
+                s_w.append(jnp.zeros_like(a))
+                s_v.append(a)
+            else:
+                s_w.append(a)
+                s_v.append(jnp.cross(o, a))
+        R = jnp.stack(rots)
+        c = jnp.stack(link_origins) + _matvec(R, self.com_offsets)
+        m = self.masses
+        # J_o = R I R^T + m ([c]^T [c]) = R I R^T + m (|c|^2 E - c c^T)   (parallel axes)
+        inertia_c = _matmul(_matmul(R, self.inertias), jnp.swapaxes(R, -1, -2))
+        cc = jnp.sum(c * c, axis=-1)
+        j_o = inertia_c + m[:, None, None] * (
+            cc[:, None, None] * jnp.eye(3) - c[:, :, None] * c[:, None, :]
+        )
+        return (jnp.stack(s_w), jnp.stack(s_v)), (m, m[:, None] * c, j_o)
+
+    def inertia_matrix(self, q: Array) -> Array:
+        """H(q) of eq. (8), ``(n, n)`` [kg or kg m^2], by the composite-rigid-body algorithm.
+
+        ``H_ij = S_i . (I^c_j S_j)`` for i <= j, with ``I^c_j`` the spatial inertia of links
+        j..n together (a plain sum, as every quantity is about the base origin). Equal to the
+        Hessian of the kinetic energy in q' (tested against the autodiff Lagrangian,
+        :mod:`jaxdelay.model.lagrangian`, to 1e-12).
+        """
+        return _composite_rigid_body(*self._spatial(q))
 
     def bias_forces(self, q: Array, qd: Array) -> Array:
-        """h(q, q') of eq. (8), ``(n,)`` [N or N m]: Coriolis/centrifugal plus gravity terms."""
-        _, dHqd = jax.jvp(lambda qq: self.inertia_matrix(qq) @ qd, (q,), (qd,))
-        dT_dq = jax.grad(self.kinetic_energy, argnums=0)(q, qd)
-        dV_dq = jax.grad(self.potential_energy)(q)
-        return dHqd - dT_dq + dV_dq
+        """h(q, q') of eq. (8), ``(n,)`` [N or N m]: Coriolis/centrifugal plus gravity terms.
+
+        Recursive Newton-Euler at q'' = 0 (tested against the autodiff Lagrangian to 1e-12).
+        """
+        return _newton_euler(*self._spatial(q), qd, self.gravity)
+
+    def inverse_dynamics(self, q: Array, qd: Array, qdd: Array) -> Array:
+        """tau_gen = H(q) q'' + h(q, q') of eq. (8), ``(n,)``, by recursive Newton-Euler."""
+        return _newton_euler(*self._spatial(q), qd, self.gravity, qdd)
+
+    def inverse_dynamics_derivatives(
+        self, q: Array, qd: Array, qdd: Array
+    ) -> tuple[Array, Array]:
+        """``(d tau / d q, d tau / d q')``, each ``(n, n)``, of :meth:`inverse_dynamics`.
+
+        Analytic (one pass over joint-link pairs), not autodiff; ``d tau / d q'' = H(q)``.
+        """
+        return _newton_euler_derivatives(*self._spatial(q), qd, self.gravity, qdd)
+
+    def gravity_forces(self, q: Array) -> Array:
+        """g(q) = dV/dq = h(q, 0), ``(n,)`` [N or N m]: the generalized gravity forces."""
+        return _newton_euler(*self._spatial(q), None, self.gravity)
+
+    def dynamics_terms(self, q: Array, qd: Array) -> tuple[Array, Array]:
+        """``(H(q), h(q, q'))`` in one call, from one evaluation of the kinematics."""
+        spatial = self._spatial(q)
+        return _composite_rigid_body(*spatial), _newton_euler(*spatial, qd, self.gravity)
 
     def forward_dynamics(self, q: Array, qd: Array, tau: Array) -> Array:
         """q'' from eq. (8) for generalized forces ``tau`` ``(n,)``."""
-        return jnp.linalg.solve(self.inertia_matrix(q), tau - self.bias_forces(q, qd))
+        H, h = self.dynamics_terms(q, qd)
+        return jnp.linalg.solve(H, tau - h)
 
     def energy(self, q: Array, qd: Array) -> Array:
         """Total mechanical energy T + V [J]."""
         return self.kinetic_energy(q, qd) + self.potential_energy(q)
+
+
+# Tiny fixed-size linear algebra as broadcast-multiply-sum: XLA fuses these into a few loops,
+# whereas a dot of 3x3 or 5x5 operands is a separate kernel call each (several times slower
+# here, and slower to compile).
+def _matvec(a: Array, x: Array) -> Array:
+    """``a @ x`` over the last two / last axes, batched over leading axes."""
+    return jnp.sum(a * x[..., None, :], axis=-1)
+
+
+def _matmul(a: Array, b: Array) -> Array:
+    """``a @ b`` for stacks of small matrices."""
+    return jnp.sum(a[..., :, :, None] * b[..., None, :, :], axis=-2)
+
+
+def _materialized(x: Array) -> Array:
+    """``x``, computed once: without the barrier XLA fuses x's producers into the masked sum
+    below and recomputes them for every output entry (n times over), the main cost here."""
+    return jax.lax.optimization_barrier(x)
+
+
+def _prefix_sum(x: Array) -> Array:
+    """``y_i = sum_{j <= i} x_j`` over the leading (link) axis."""
+    n = x.shape[0]
+    mask = np.tril(np.ones((n, n))).reshape(n, n, *([1] * (x.ndim - 1)))
+    return jnp.sum(mask * _materialized(x)[None], axis=1)
+
+
+def _suffix_sum(x: Array, axis: int = 0) -> Array:
+    """``y_i = sum_{l >= i} x_l`` along ``axis`` (the links; 0 or 1)."""
+    n = x.shape[axis]
+    mask = np.triu(np.ones((n, n))).reshape(n, n, *([1] * (x.ndim - 1 - axis)))
+    return jnp.sum(mask * jnp.expand_dims(_materialized(x), axis), axis=axis + 1)
+
+
+def _composite_rigid_body(axes, inertia) -> Array:
+    """Composite-rigid-body algorithm: ``H_ij = S_i . (I^c_j S_j)`` for i <= j.
+
+    ``I^c_j`` is the spatial inertia of links j..n together, a plain sum since every quantity is
+    about the base origin; ``axes``, ``inertia`` as returned by ``OpenChain._spatial``.
+    """
+    (s_w, s_v), (m, mc, j_o) = axes, inertia
+    n = m.shape[0]
+    m_c, mc_c, j_c = _suffix_sum(m), _suffix_sum(mc), _suffix_sum(j_o)
+    # F_j = I^c_j S_j: linear momentum p = M v + w x (m c), angular L = J_o w + (m c) x v
+    f_p = m_c[:, None] * s_v + jnp.cross(s_w, mc_c)
+    f_l = _matvec(j_c, s_w) + jnp.cross(mc_c, s_v)
+    # g[i, j] = S_i . F_j, the entry H_ij for i <= j
+    g = jnp.sum(s_w[:, None, :] * f_l[None, :, :] + s_v[:, None, :] * f_p[None, :, :], axis=-1)
+    return jnp.where(np.triu(np.ones((n, n), dtype=bool)), g, g.T)
+
+
+# Spatial (Pluecker) vectors at the base origin, as pairs of 3-vectors: a motion (w, v) is an
+# angular velocity and the linear velocity of the body point at the origin; a force (n, f) is a
+# moment about the origin and a force.
+def _cross_motion(m1, m2):
+    """``m1 x m2`` for motion vectors (the derivative of m2 moved rigidly with twist m1)."""
+    (w1, v1), (w2, v2) = m1, m2
+    return jnp.cross(w1, w2), jnp.cross(w1, v2) + jnp.cross(v1, w2)
+
+
+def _cross_force(m, f):
+    """``m x* f`` of a motion m and a force f."""
+    (w, v), (n, lin) = m, f
+    return jnp.cross(w, n) + jnp.cross(v, lin), jnp.cross(w, lin)
+
+
+def _apply_inertia(inertia, m):
+    """Spatial inertia ``(mass, m c, J_o)`` times a motion (w, v): the momentum
+    ``(J_o w + m c x v, mass v + w x m c)``."""
+    (mass, mc, j_o), (w, v) = inertia, m
+    return _matvec(j_o, w) + jnp.cross(mc, v), mass[..., None] * v + jnp.cross(w, mc)
+
+
+def _pair(op, a, b):
+    return op(a[0], b[0]), op(a[1], b[1])
+
+
+def _power(m, f):
+    """``m . f`` of a motion and a force (the power), summed over the last axis."""
+    return jnp.sum(m[0] * f[0] + m[1] * f[1], axis=-1)
+
+
+def _newton_euler_pass(axes, inertia, qd, gravity, qdd=None):
+    """Forward and backward pass of the recursive Newton-Euler algorithm.
+
+    Returns per link i ``(v_i, a_i, F_i)``: spatial velocity ``sum_{j<=i} S_j q'_j``, spatial
+    acceleration ``(0, -gravity) + sum_{j<=i} (S_j q''_j + v_j x S_j q'_j)`` (the base's
+    fictitious upward acceleration carries gravity), and the force joint i transmits,
+    ``F_i = sum_{l>=i} f_l`` with ``f_l = I_l a_l + v_l x* (I_l v_l)``.
+    """
+    sq = (axes[0] * qd[:, None], axes[1] * qd[:, None])
+    v = (_prefix_sum(sq[0]), _prefix_sum(sq[1]))
+    d = _cross_motion(v, sq)
+    if qdd is not None:
+        d = (d[0] + axes[0] * qdd[:, None], d[1] + axes[1] * qdd[:, None])
+    a = (_prefix_sum(d[0]), _prefix_sum(d[1]) - gravity)
+    f = _pair(jnp.add, _apply_inertia(inertia, a), _cross_force(v, _apply_inertia(inertia, v)))
+    return v, a, (_suffix_sum(f[0]), _suffix_sum(f[1]))
+
+
+def _newton_euler(axes, inertia, qd, gravity, qdd=None) -> Array:
+    """Recursive Newton-Euler inverse dynamics: ``H q'' + h(q, q')``; h for ``qdd=None``; g(q)
+    for ``qd=None`` (no velocity, no acceleration: only the links' weights)."""
+    if qd is None:
+        mass, mc, _ = inertia
+        # I_l (0, -gravity) = (m c x (-gravity), -m gravity)
+        f = (jnp.cross(mc, -gravity), -mass[:, None] * gravity)
+        return _power(axes, (_suffix_sum(f[0]), _suffix_sum(f[1])))
+    _, _, forces = _newton_euler_pass(axes, inertia, qd, gravity, qdd)
+    return _power(axes, forces)
+
+
+def _newton_euler_derivatives(axes, inertia, qd, gravity, qdd):
+    """``(d tau / d q, d tau / d q')`` ``(n, n)`` of ``tau = H(q) q'' + h(q, q')``, analytically.
+
+    Moving q_k moves links k..n rigidly with the twist S_k, so every quantity of those links
+    changes by its ``S_k x`` (motions) or ``S_k x*`` (forces, inertias), except for what they
+    inherit from the parent's velocity v_{k-1} and acceleration a_{k-1}, which do not move. The
+    rigid part cancels in ``S_i . F_i`` for i >= k; what remains, per pair (k, l >= k), with
+    ``u_k = S_k x v_{k-1}``, is
+
+        r_kl = I_l e_kl - u_k x* (I_l v_l) - v_l x* (I_l u_k),
+        e_kl = -S_k x a_{k-1} - u_k x (v_l - v_{k-1}),
+
+    and ``d tau_i / d q_k = S_i . ([i < k] S_k x* F_k + sum_{l >= max(i, k)} r_kl)``. For q'_k:
+    ``d v_l = S_k``, ``d a_l = S_k x v_l - 2 u_k`` (l >= k), so
+    ``d tau_i / d q'_k = S_i . sum_{l >= max(i, k)} d f_l`` with
+    ``d f_l = I_l d a_l + S_k x* (I_l v_l) + v_l x* (I_l S_k)``.
+    Tested against ``jax.jacfwd`` of :func:`_newton_euler`.
+    """
+    v, a, forces = _newton_euler_pass(axes, inertia, qd, gravity, qdd)
+    n = qd.shape[0]
+    zero = jnp.zeros((1, 3), dtype=qd.dtype)
+    v_parent = tuple(jnp.concatenate([zero, x[:-1]]) for x in v)
+    a_parent = (jnp.concatenate([zero, a[0][:-1]]), jnp.concatenate([-gravity[None], a[1][:-1]]))
+    # pairs (k, l): joint k on axis 0, link l on axis 1
+    s_k = tuple(x[:, None] for x in axes)
+    v_l = tuple(x[None] for x in v)
+    inertia_l = tuple(x[None] for x in inertia)
+    u = _cross_motion(axes, v_parent)
+    u_k = tuple(x[:, None] for x in u)
+    momentum_l = tuple(x[None] for x in _apply_inertia(inertia, v))
+    subtree = np.triu(np.ones((n, n)))[:, :, None]  # (k, l): l >= k
+    # q derivative
+    rel_v = _pair(jnp.subtract, v_l, tuple(x[:, None] for x in v_parent))
+    e = _pair(
+        jnp.add,
+        tuple(-x[:, None] for x in _cross_motion(axes, a_parent)),
+        tuple(-x for x in _cross_motion(u_k, rel_v)),
+    )
+    r = _apply_inertia(inertia_l, e)
+    r = _pair(jnp.subtract, r, _cross_force(u_k, momentum_l))
+    r = _pair(jnp.subtract, r, _cross_force(v_l, _apply_inertia(inertia_l, u_k)))
+    r_sum = tuple(_suffix_sum(x * subtree, axis=1) for x in r)
+    before = np.tril(np.ones((n, n)), -1)[:, :, None]  # (k, i): i < k
+    rigid = _cross_force(axes, forces)  # S_k x* F_k
+    total = tuple(rs + before * g[:, None] for rs, g in zip(r_sum, rigid))
+    s_i = tuple(x[None] for x in axes)
+    dtau_dq = _power(s_i, total).T  # [i, k]
+    # q' derivative
+    da = _pair(jnp.subtract, _cross_motion(s_k, v_l), tuple(2.0 * x for x in u_k))
+    q_terms = _apply_inertia(inertia_l, da)
+    q_terms = _pair(jnp.add, q_terms, _cross_force(s_k, momentum_l))
+    q_terms = _pair(jnp.add, q_terms, _cross_force(v_l, _apply_inertia(inertia_l, s_k)))
+    q_sum = tuple(_suffix_sum(x * subtree, axis=1) for x in q_terms)
+    dtau_dqd = _power(s_i, q_sum).T
+    return dtau_dq, dtau_dqd
 
 
 def _check_inertias(inertias: np.ndarray) -> None:

@@ -17,6 +17,7 @@ the same expression for ``q_i = t_i theta_i`` (the push-through identity
 from __future__ import annotations
 
 import equinox as eqx
+import jax
 import jax.numpy as jnp
 from jax import Array
 
@@ -77,18 +78,17 @@ class Plant(eqx.Module):
         return self.chain.n
 
     def accelerations(self, q: Array, qd: Array, u: Array) -> Array:
-        """q'' ``(n,)`` of the coupled robot-actuator system for voltages ``u`` ``(n,)``."""
-        t = self.transfer
-        d = self.motors.d2()
-        lhs = jnp.diag(t) - d[:, None] * self.chain.inertia_matrix(q)
-        rhs = self.motors.a22() * t * qd + self.motors.b2() * u + d * self.chain.bias_forces(q, qd)
-        return jnp.linalg.solve(lhs, rhs)
+        """q'' ``(n,)`` of the coupled robot-actuator system for voltages ``u`` ``(n,)``.
+
+        Its derivatives (``jax.jvp``, ``jax.jacfwd``, and reverse mode through them) use the
+        implicit function theorem instead of differentiating the linear solve; see
+        :func:`_coupled_accelerations`.
+        """
+        return _coupled_accelerations(self, q, qd, u)
 
     def joint_torques(self, q: Array, qd: Array, u: Array) -> Array:
         """tau_gen ``(n,)`` that the actuators deliver to the chain (eq. 8's right-hand side)."""
-        return self.chain.inertia_matrix(q) @ self.accelerations(q, qd, u) + self.chain.bias_forces(
-            q, qd
-        )
+        return self.chain.inverse_dynamics(q, qd, self.accelerations(q, qd, u))
 
     def __call__(self, x: Array, u: Array) -> Array:
         """x' = f(x, u), eq. (10); ``x`` ``(2n,)``, ``u`` ``(n,)`` -> ``(2n,)``."""
@@ -103,3 +103,65 @@ class Plant(eqx.Module):
             )
         q, qd = split_state(x)
         return join_state(qd, self.accelerations(q, qd, u))
+
+
+def _coupled_matrix(plant: Plant, q: Array, qd: Array) -> tuple[Array, Array]:
+    """``(T - D H(q), D h(q, q'))``: the left-hand matrix of eq. (10)-(11) solved for q''."""
+    d = plant.motors.d2()
+    H, h = plant.chain.dynamics_terms(q, qd)
+    return jnp.diag(plant.transfer) - d[:, None] * H, d * h
+
+
+def _residual(plant: Plant, q: Array, qd: Array, u: Array, qdd: Array) -> Array:
+    """R = T q'' - a T q' - b U - D (H q'' + h), zero at the coupled accelerations."""
+    t, m = plant.transfer, plant.motors
+    tau = plant.chain.inverse_dynamics(q, qd, qdd)
+    return t * qdd - m.a22() * t * qd - m.b2() * u - m.d2() * tau
+
+
+def solve_coupled(plant: Plant, q: Array, qd: Array, u: Array) -> Array:
+    """Solve ``(T - D H) q'' = a T q' + b U + D h`` (eqs. 10-11) for q''.
+
+    Plain autodiff differentiates this through the linear solve; :meth:`Plant.accelerations`
+    is the same function with the cheaper implicit-function derivative rule.
+    """
+    lhs, dh = _coupled_matrix(plant, q, qd)
+    m = plant.motors
+    return jnp.linalg.solve(lhs, m.a22() * plant.transfer * qd + m.b2() * u + dh)
+
+
+_coupled_accelerations = eqx.filter_custom_jvp(solve_coupled)
+
+
+@_coupled_accelerations.def_jvp
+def _coupled_accelerations_jvp(primals, tangents):
+    """d q'' = -(T - D H)^{-1} dR, with dR the derivative of :func:`_residual` at fixed q''.
+
+    The implicit function theorem on R(theta, q'') = 0 (theta: state, input, model parameters).
+    The state part of dR is ``-a T dq' - b dU - D (dtau/dq dq + dtau/dq' dq')`` with the
+    Newton-Euler derivatives in closed form (:meth:`OpenChain.inverse_dynamics_derivatives`);
+    parameter tangents, when there are any, go through ``jax.jvp`` of the residual. One LU
+    factorisation of T - D H serves the primal and every tangent (``jax.jacfwd`` batches the
+    tangents): several times cheaper than differentiating the linear solve and the recursions.
+    """
+    plant, q, qd, u = primals
+    t_plant, t_q, t_qd, t_u = tangents
+    m = plant.motors
+    lhs, dh = _coupled_matrix(plant, q, qd)
+    lu = jax.scipy.linalg.lu_factor(lhs)
+    qdd = jax.scipy.linalg.lu_solve(lu, m.a22() * plant.transfer * qd + m.b2() * u + dh)
+    dtau_dq, dtau_dqd = plant.chain.inverse_dynamics_derivatives(q, qd, qdd)
+    d = m.d2()
+    minus_dr = jnp.zeros_like(qdd)
+    if t_q is not None:
+        minus_dr = minus_dr + d * (dtau_dq @ t_q)
+    if t_qd is not None:
+        minus_dr = minus_dr + d * (dtau_dqd @ t_qd) + m.a22() * plant.transfer * t_qd
+    if t_u is not None:
+        minus_dr = minus_dr + m.b2() * t_u
+    if jax.tree_util.tree_leaves(t_plant):
+        _, dr_params = eqx.filter_jvp(
+            lambda p: _residual(p, q, qd, u, qdd), (plant,), (t_plant,)
+        )
+        minus_dr = minus_dr - dr_params
+    return qdd, jax.scipy.linalg.lu_solve(lu, minus_dr)
