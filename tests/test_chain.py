@@ -150,3 +150,57 @@ def test_chain_validation_names_the_parameter():
         OpenChain("R", **ok, inertias=[[[1, 2, 0], [0, 1, 0], [0, 0, 1]]])
     with pytest.raises(ValueError, match="positive semi-definite"):
         OpenChain("R", **ok, inertias=[np.diag([1.0, -1.0, 1.0])])
+
+
+# ---- recursive algorithms (CRBA, RNEA) against the autodiff Lagrangian (the reference) ----
+
+
+def _planar_arm():
+    return OpenChain(
+        "RR",
+        axes=[[0, 0, 1], [0, 0, 1]],
+        link_vectors=[[0.5, 0, 0], [0.4, 0, 0]],
+        com=[[0.2, 0, 0], [0.15, 0, 0]],
+        masses=[1.3, 0.7],
+        inertias=[np.diag([0.0, 0.0, 0.03]), np.diag([0.0, 0.0, 0.02])],
+        gravity=(0.0, -9.81, 0.0),
+    )
+
+
+@pytest.mark.parametrize("make", [paper_chain, _planar_arm, _random_chain])
+def test_recursive_dynamics_match_autodiff_lagrangian(make):
+    """H (CRBA), h and g (RNEA) equal the Hessian-of-the-Lagrangian formulas to 1e-12."""
+    from jaxdelay.model.lagrangian import lagrangian_reference
+
+    chain = make()
+    ref = lagrangian_reference(chain)
+    qs = jnp.asarray(RNG.uniform(-np.pi, np.pi, size=(6, chain.n)))
+    qds = jnp.asarray(RNG.uniform(-3, 3, size=(6, chain.n)))
+
+    def terms(c):
+        return jax.vmap(
+            lambda q, qd: (c.inertia_matrix(q), c.bias_forces(q, qd), c.gravity_forces(q))
+        )(qs, qds)
+
+    new = jax.jit(lambda: (*terms(chain), *jax.vmap(chain.dynamics_terms)(qs, qds)))()
+    for got, want in zip(new[:3], jax.jit(lambda: terms(ref))(), strict=True):
+        scale = float(jnp.max(jnp.abs(want)))
+        assert scale > 0
+        np.testing.assert_allclose(got, want, rtol=0, atol=1e-12 * scale)
+    # dynamics_terms is (H, h) in one call
+    np.testing.assert_array_equal(new[3], new[0])
+    np.testing.assert_array_equal(new[4], new[1])
+
+
+def test_inverse_dynamics_and_its_analytic_derivatives():
+    """tau = H q'' + h; d tau / d(q, q') in closed form against jax.jacfwd of the recursion
+    (random R/P chain with full inertia tensors; the paper robot's go through the plant tests)."""
+    chain = _random_chain()
+    q, qd, qdd = (jnp.asarray(RNG.uniform(-2, 2, chain.n)) for _ in range(3))
+    tau = eqx.filter_jit(chain.inverse_dynamics)(q, qd, qdd)
+    H, h = eqx.filter_jit(chain.dynamics_terms)(q, qd)
+    np.testing.assert_allclose(tau, H @ qdd + h, rtol=1e-12, atol=1e-12)
+    dq, dqd = eqx.filter_jit(chain.inverse_dynamics_derivatives)(q, qd, qdd)
+    ad_q, ad_qd = eqx.filter_jit(jax.jacfwd(chain.inverse_dynamics, argnums=(0, 1)))(q, qd, qdd)
+    np.testing.assert_allclose(dq, ad_q, rtol=0, atol=1e-12 * float(jnp.max(jnp.abs(ad_q))))
+    np.testing.assert_allclose(dqd, ad_qd, rtol=0, atol=1e-12 * float(jnp.max(jnp.abs(ad_qd))))

@@ -111,3 +111,65 @@ def test_plant_validation():
         plant(jnp.zeros(10), jnp.zeros(4))
     with pytest.raises(ValueError, match=r"q must have shape \(5,\)"):
         plant.chain.inertia_matrix(jnp.zeros(3))
+
+
+def test_plant_and_its_jacobians_match_the_lagrangian_plant(plant):
+    """f, df/dx, df/du (implicit-function JVP rule over the recursive model) against the plant as
+    computed before: autodiff Lagrangian and plain autodiff through the solve."""
+    from jaxdelay.model.lagrangian import lagrangian_plant
+
+    old = lagrangian_plant(plant)
+    x = jnp.asarray(RNG.normal(scale=0.3, size=10))
+    u = jnp.asarray(RNG.normal(size=5))
+
+    def all_of(p):
+        jac = jax.jacfwd(p.__call__, argnums=(0, 1))
+        return eqx.filter_jit(lambda x, u: (p(x, u), *jac(x, u)))(x, u)
+
+    for new, ref in zip(all_of(plant), all_of(old), strict=True):
+        np.testing.assert_allclose(new, ref, rtol=0, atol=1e-12 * float(jnp.max(jnp.abs(ref))))
+
+
+def _plain_autodiff_plant(u):
+    """f(p, x) by plain autodiff through the same solve (no custom derivative rule)."""
+    from jaxdelay.model.plant import solve_coupled
+
+    def plain(p, x):
+        q, qd = x[0::2], x[1::2]
+        return join_state(qd, solve_coupled(p, q, qd, u))
+
+    return plain
+
+
+def test_plant_derivatives_in_parameters(plant):
+    """Reverse mode through the custom JVP in the parameters (motors, masses, symmetric inertias,
+    link vectors) against plain autodiff of the same solve."""
+    x = jnp.asarray(RNG.normal(scale=0.3, size=10))
+    u = jnp.asarray(RNG.normal(size=5))
+    plain = _plain_autodiff_plant(u)
+
+    def loss(p, x, f):
+        return jnp.sum(jnp.sin(1e-4 * f(p, x)))
+
+    g_new = eqx.filter_jit(jax.grad(lambda p: loss(p, x, lambda p, x: p(x, u))))(plant)
+    g_ref = eqx.filter_jit(jax.grad(lambda p: loss(p, x, plain)))(plant)
+    sym = lambda a: a + jnp.swapaxes(a, -1, -2)  # noqa: E731  (only symmetric tensors are valid)
+    for new, ref in [
+        (g_new.motors.J_M, g_ref.motors.J_M),
+        (g_new.motors.C_E, g_ref.motors.C_E),
+        (g_new.chain.masses, g_ref.chain.masses),
+        (sym(g_new.chain.inertias), sym(g_ref.chain.inertias)),
+        (g_new.chain.link_vectors, g_ref.chain.link_vectors),
+    ]:
+        np.testing.assert_allclose(new, ref, rtol=0, atol=1e-10 * float(jnp.max(jnp.abs(ref))))
+
+
+@pytest.mark.slow
+def test_plant_second_derivatives(plant):
+    """Hessian in x through the custom JVP (forward over forward) against plain autodiff."""
+    x = jnp.asarray(RNG.normal(scale=0.3, size=10))
+    u = jnp.asarray(RNG.normal(size=5))
+    plain = _plain_autodiff_plant(u)
+    h_new = eqx.filter_jit(jax.hessian(lambda x: plant(x, u)[3]))(x)
+    h_ref = eqx.filter_jit(jax.hessian(lambda x: plain(plant, x)[3]))(x)
+    np.testing.assert_allclose(h_new, h_ref, rtol=0, atol=1e-10 * float(jnp.max(jnp.abs(h_ref))))

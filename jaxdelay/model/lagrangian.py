@@ -13,9 +13,10 @@ shares no code with :mod:`jaxdelay.model.chain`'s recursions beyond the forward 
 agreement of the two is a real check. It is slow (about 26 us per plant evaluation and 180-290 us
 per plant Jacobian on 2 CPU cores, 2.4 s / 5.4 s to compile): use it to check, not to simulate.
 
-``LagrangianChain`` is an :class:`OpenChain` whose ``inertia_matrix``, ``bias_forces`` and
-``gravity_forces`` are these formulas, so ``Plant(lagrangian_reference(chain), motors)`` is the
-plant as jaxdelay computed it before (benchmarks measure it as the baseline).
+``LagrangianChain`` (from :func:`lagrangian_reference`) is an :class:`OpenChain` whose
+``inertia_matrix``, ``bias_forces``, ``gravity_forces`` and ``inverse_dynamics`` use these
+formulas; :func:`lagrangian_plant` is the plant exactly as jaxdelay computed it before (that chain,
+and autodiff through the linear solve of eqs. 10-11), the baseline the benchmarks measure.
 """
 
 from __future__ import annotations
@@ -25,6 +26,7 @@ import jax.numpy as jnp
 from jax import Array
 
 from jaxdelay.model.chain import OpenChain
+from jaxdelay.model.plant import Plant, solve_coupled
 
 
 def lagrangian_inertia_matrix(chain: OpenChain, q: Array) -> Array:
@@ -70,6 +72,14 @@ class LagrangianChain(OpenChain):
         """``(H(q), h(q, q'))`` by the reference formulation."""
         return self.inertia_matrix(q), self.bias_forces(q, qd)
 
+    def inverse_dynamics(self, q: Array, qd: Array, qdd: Array) -> Array:
+        """H(q) q'' + h(q, q') by the reference formulation."""
+        return self.inertia_matrix(q) @ qdd + self.bias_forces(q, qd)
+
+    def inverse_dynamics_derivatives(self, q, qd, qdd):
+        """``(d tau / d q, d tau / d q')`` by ``jax.jacfwd`` of the reference."""
+        return jax.jacfwd(self.inverse_dynamics, argnums=(0, 1))(q, qd, qdd)
+
 
 def lagrangian_reference(chain: OpenChain) -> LagrangianChain:
     """The same chain (same parameters), with its dynamics from the autodiff Lagrangian."""
@@ -83,3 +93,17 @@ def lagrangian_reference(chain: OpenChain) -> LagrangianChain:
         chain.gravity,
         chain.base,
     )
+
+
+class LagrangianPlant(Plant):
+    """A :class:`Plant` computed as jaxdelay did before the recursive model: the autodiff
+    Lagrangian chain and plain autodiff through the linear solve of eqs. (10)-(11)."""
+
+    def accelerations(self, q: Array, qd: Array, u: Array) -> Array:
+        """q'' by :func:`solve_coupled` over the chain's own H and h, no custom derivative."""
+        return solve_coupled(self, q, qd, u)
+
+
+def lagrangian_plant(plant: Plant) -> LagrangianPlant:
+    """The same plant (same parameters), computed by the autodiff Lagrangian (the reference)."""
+    return LagrangianPlant(lagrangian_reference(plant.chain), plant.motors, plant.transfer)
