@@ -272,9 +272,7 @@ class OpenChain(eqx.Module):
         """tau_gen = H(q) q'' + h(q, q') of eq. (8), ``(n,)``, by recursive Newton-Euler."""
         return _newton_euler(*self._spatial(q), qd, self.gravity, qdd)
 
-    def inverse_dynamics_derivatives(
-        self, q: Array, qd: Array, qdd: Array
-    ) -> tuple[Array, Array]:
+    def inverse_dynamics_derivatives(self, q: Array, qd: Array, qdd: Array) -> tuple[Array, Array]:
         """``(d tau / d q, d tau / d q')``, each ``(n, n)``, of :meth:`inverse_dynamics`.
 
         Analytic (one pass over joint-link pairs), not autodiff; ``d tau / d q'' = H(q)``.
@@ -411,61 +409,92 @@ def _newton_euler(axes, inertia, qd, gravity, qdd=None) -> Array:
     return _power(axes, forces)
 
 
+def _skew(x: Array) -> Array:
+    """``[x]`` with ``[x] y = x cross y``, ``(..., 3) -> (..., 3, 3)``."""
+    z = jnp.zeros_like(x[..., 0])
+    return jnp.stack(
+        [
+            jnp.stack([z, -x[..., 2], x[..., 1]], -1),
+            jnp.stack([x[..., 2], z, -x[..., 0]], -1),
+            jnp.stack([-x[..., 1], x[..., 0], z], -1),
+        ],
+        -2,
+    )
+
+
+def _blocks(a, b, c, d) -> Array:
+    """The 6x6 matrix ``[[a, b], [c, d]]`` from 3x3 blocks (batched)."""
+    return jnp.concatenate([jnp.concatenate([a, b], -1), jnp.concatenate([c, d], -1)], -2)
+
+
+def _motion_cross_matrix(m: Array) -> Array:
+    """``m x`` as a 6x6 matrix for 6-vectors ``m = (w, v)``: ``[[w], 0; [v], [w]]``."""
+    w, v = _skew(m[..., :3]), _skew(m[..., 3:])
+    return _blocks(w, jnp.zeros_like(w), v, w)
+
+
 def _newton_euler_derivatives(axes, inertia, qd, gravity, qdd):
     """``(d tau / d q, d tau / d q')`` ``(n, n)`` of ``tau = H(q) q'' + h(q, q')``, analytically.
 
-    Moving q_k moves links k..n rigidly with the twist S_k, so every quantity of those links
-    changes by its ``S_k x`` (motions) or ``S_k x*`` (forces, inertias), except for what they
-    inherit from the parent's velocity v_{k-1} and acceleration a_{k-1}, which do not move. The
-    rigid part cancels in ``S_i . F_i`` for i >= k; what remains, per pair (k, l >= k), with
-    ``u_k = S_k x v_{k-1}``, is
+    Moving q_k moves links k..n rigidly with the twist S_k, so their motions change by
+    ``S_k x``, their forces and inertias by ``S_k x*``, except what they inherit from the
+    parent's velocity v_{k-1} and acceleration a_{k-1}, which do not move. The rigid part
+    cancels in ``S_i . F_i`` for i >= k. With ``u_k = S_k x v_{k-1}``, ``c_k = S_k x a_{k-1}``,
+    ``w_k = u_k x v_{k-1}`` and the subtree sums (over links l >= j) ``I^c_j = sum I_l``,
+    ``B_j = sum I_l (v_l x)``, ``D_j = sum (v_l x*) I_l``, ``h^c_j = sum I_l v_l``:
 
-        r_kl = I_l e_kl - u_k x* (I_l v_l) - v_l x* (I_l u_k),
-        e_kl = -S_k x a_{k-1} - u_k x (v_l - v_{k-1}),
+        d tau_i / d q_k  = S_i . ([i < k] S_k x* F_k + Q_{max(i,k), k}),
+        Q_jk  = -I^c_j c_k + (B_j - D_j) u_k + I^c_j w_k - u_k x* h^c_j,
+        d tau_i / d q'_k = S_i . P_{max(i,k), k},
+        P_jk  = (D_j - B_j) S_k - 2 I^c_j u_k + S_k x* h^c_j,
 
-    and ``d tau_i / d q_k = S_i . ([i < k] S_k x* F_k + sum_{l >= max(i, k)} r_kl)``. For q'_k:
-    ``d v_l = S_k``, ``d a_l = S_k x v_l - 2 u_k`` (l >= k), so
-    ``d tau_i / d q'_k = S_i . sum_{l >= max(i, k)} d f_l`` with
-    ``d f_l = I_l d a_l + S_k x* (I_l v_l) + v_l x* (I_l S_k)``.
-    Tested against ``jax.jacfwd`` of :func:`_newton_euler`.
+    from ``d v_l / d q'_k = S_k`` and ``d a_l / d q'_k = S_k x v_l - 2 u_k`` (l >= k). Every
+    pair term is a subtree matrix times a joint vector, as in the composite-rigid-body
+    algorithm. Tested against ``jax.jacfwd`` of :func:`_newton_euler`.
     """
     v, a, forces = _newton_euler_pass(axes, inertia, qd, gravity, qdd)
     n = qd.shape[0]
-    zero = jnp.zeros((1, 3), dtype=qd.dtype)
-    v_parent = tuple(jnp.concatenate([zero, x[:-1]]) for x in v)
-    a_parent = (jnp.concatenate([zero, a[0][:-1]]), jnp.concatenate([-gravity[None], a[1][:-1]]))
-    # pairs (k, l): joint k on axis 0, link l on axis 1
-    s_k = tuple(x[:, None] for x in axes)
-    v_l = tuple(x[None] for x in v)
-    inertia_l = tuple(x[None] for x in inertia)
-    u = _cross_motion(axes, v_parent)
-    u_k = tuple(x[:, None] for x in u)
-    momentum_l = tuple(x[None] for x in _apply_inertia(inertia, v))
-    subtree = np.triu(np.ones((n, n)))[:, :, None]  # (k, l): l >= k
-    # q derivative
-    rel_v = _pair(jnp.subtract, v_l, tuple(x[:, None] for x in v_parent))
-    e = _pair(
-        jnp.add,
-        tuple(-x[:, None] for x in _cross_motion(axes, a_parent)),
-        tuple(-x for x in _cross_motion(u_k, rel_v)),
-    )
-    r = _apply_inertia(inertia_l, e)
-    r = _pair(jnp.subtract, r, _cross_force(u_k, momentum_l))
-    r = _pair(jnp.subtract, r, _cross_force(v_l, _apply_inertia(inertia_l, u_k)))
-    r_sum = tuple(_suffix_sum(x * subtree, axis=1) for x in r)
-    before = np.tril(np.ones((n, n)), -1)[:, :, None]  # (k, i): i < k
-    rigid = _cross_force(axes, forces)  # S_k x* F_k
-    total = tuple(rs + before * g[:, None] for rs, g in zip(r_sum, rigid))
-    s_i = tuple(x[None] for x in axes)
-    dtau_dq = _power(s_i, total).T  # [i, k]
-    # q' derivative
-    da = _pair(jnp.subtract, _cross_motion(s_k, v_l), tuple(2.0 * x for x in u_k))
-    q_terms = _apply_inertia(inertia_l, da)
-    q_terms = _pair(jnp.add, q_terms, _cross_force(s_k, momentum_l))
-    q_terms = _pair(jnp.add, q_terms, _cross_force(v_l, _apply_inertia(inertia_l, s_k)))
-    q_sum = tuple(_suffix_sum(x * subtree, axis=1) for x in q_terms)
-    dtau_dqd = _power(s_i, q_sum).T
+    cat = lambda pair: jnp.concatenate(pair, -1)  # noqa: E731  ((w, v) -> 6-vector)
+    s, v6, f6 = cat(axes), cat(v), cat(forces)
+    zero = jnp.zeros((1, 6), dtype=qd.dtype)
+    v_parent = jnp.concatenate([zero, v6[:-1]])
+    a_parent = jnp.concatenate([jnp.concatenate([zero[:, :3], -gravity[None]], -1), cat(a)[:-1]])
+    mass, mc, j_o = inertia
+    x = _skew(mc)
+    eye = jnp.eye(3, dtype=qd.dtype)
+    inertia6 = _blocks(j_o, x, -x, mass[:, None, None] * eye)  # (n, 6, 6)
+    crm_v = _motion_cross_matrix(v6)
+    crf_v = -jnp.swapaxes(crm_v, -1, -2)
+    momentum = _mv6(inertia6, v6)
+    composite = _suffix_sum(inertia6)
+    b_minus_d = _suffix_sum(_mm6(inertia6, crm_v) - _mm6(crf_v, inertia6))
+    h_c = _suffix_sum(momentum)
+    u = _mv6(_motion_cross_matrix(s), v_parent)
+    c = _mv6(_motion_cross_matrix(s), a_parent)
+    w = _mv6(_motion_cross_matrix(u), v_parent)
+
+    # pairs (j, k): subtree j on axis 0, joint k on axis 1
+    def apply(mat, vec):
+        return _mv6(mat[:, None], vec[None])
+
+    cross_f = lambda m, f: _mv6(-jnp.swapaxes(_motion_cross_matrix(m), -1, -2), f)  # noqa: E731
+    q_pairs = apply(composite, w - c) + apply(b_minus_d, u) - cross_f(u[None], h_c[:, None])
+    qd_pairs = -apply(b_minus_d, s) - 2.0 * apply(composite, u) + cross_f(s[None], h_c[:, None])
+    jmax = np.maximum.outer(np.arange(n), np.arange(n))  # (i, k) -> max(i, k)
+    kk = np.broadcast_to(np.arange(n)[None], (n, n))
+    rigid = cross_f(s, f6)  # S_k x* F_k
+    before = np.tril(np.ones((n, n)), -1).T[:, :, None]  # (i, k): i < k
+    dtau_dq = jnp.sum(s[:, None] * (q_pairs[jmax, kk] + before * rigid[None]), axis=-1)
+    dtau_dqd = jnp.sum(s[:, None] * qd_pairs[jmax, kk], axis=-1)
     return dtau_dq, dtau_dqd
+
+
+def _mv6(a: Array, x: Array) -> Array:
+    return jnp.sum(a * x[..., None, :], axis=-1)
+
+
+def _mm6(a: Array, b: Array) -> Array:
+    return jnp.sum(a[..., :, :, None] * b[..., None, :, :], axis=-2)
 
 
 def _check_inertias(inertias: np.ndarray) -> None:

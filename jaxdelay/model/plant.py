@@ -140,16 +140,19 @@ def _coupled_accelerations_jvp(primals, tangents):
     The implicit function theorem on R(theta, q'') = 0 (theta: state, input, model parameters).
     The state part of dR is ``-a T dq' - b dU - D (dtau/dq dq + dtau/dq' dq')`` with the
     Newton-Euler derivatives in closed form (:meth:`OpenChain.inverse_dynamics_derivatives`);
-    parameter tangents, when there are any, go through ``jax.jvp`` of the residual. One LU
-    factorisation of T - D H serves the primal and every tangent (``jax.jacfwd`` batches the
-    tangents): several times cheaper than differentiating the linear solve and the recursions.
+    parameter tangents, when there are any, go through ``jax.jvp`` of the residual. One solve
+    gives q'' and (T - D H)^{-1}, which serves every tangent (``jax.jacfwd`` batches them): several
+    times cheaper than differentiating the linear solve and the recursions.
     """
     plant, q, qd, u = primals
     t_plant, t_q, t_qd, t_u = tangents
     m = plant.motors
     lhs, dh = _coupled_matrix(plant, q, qd)
-    lu = jax.scipy.linalg.lu_factor(lhs)
-    qdd = jax.scipy.linalg.lu_solve(lu, m.a22() * plant.transfer * qd + m.b2() * u + dh)
+    n = q.shape[0]
+    # one solve gives q'' and (T - D H)^{-1}, which then maps every tangent with a matvec
+    rhs = m.a22() * plant.transfer * qd + m.b2() * u + dh
+    sol = jnp.linalg.solve(lhs, jnp.concatenate([rhs[:, None], jnp.eye(n, dtype=rhs.dtype)], 1))
+    qdd, lhs_inv = sol[:, 0], sol[:, 1:]
     dtau_dq, dtau_dqd = plant.chain.inverse_dynamics_derivatives(q, qd, qdd)
     d = m.d2()
     minus_dr = jnp.zeros_like(qdd)
@@ -160,8 +163,6 @@ def _coupled_accelerations_jvp(primals, tangents):
     if t_u is not None:
         minus_dr = minus_dr + m.b2() * t_u
     if jax.tree_util.tree_leaves(t_plant):
-        _, dr_params = eqx.filter_jvp(
-            lambda p: _residual(p, q, qd, u, qdd), (plant,), (t_plant,)
-        )
+        _, dr_params = eqx.filter_jvp(lambda p: _residual(p, q, qd, u, qdd), (plant,), (t_plant,))
         minus_dr = minus_dr - dr_params
-    return qdd, jax.scipy.linalg.lu_solve(lu, minus_dr)
+    return qdd, lhs_inv @ minus_dr
