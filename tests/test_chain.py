@@ -201,6 +201,7 @@ def test_inverse_dynamics_and_its_analytic_derivatives():
     H, h = eqx.filter_jit(chain.dynamics_terms)(q, qd)
     np.testing.assert_allclose(tau, H @ qdd + h, rtol=1e-12, atol=1e-12)
     dq, dqd = eqx.filter_jit(chain.inverse_dynamics_derivatives)(q, qd, qdd)
-    ad_q, ad_qd = eqx.filter_jit(jax.jacfwd(chain.inverse_dynamics, argnums=(0, 1)))(q, qd, qdd)
+    jac = jax.jacfwd(lambda c, *a: c.inverse_dynamics(*a), argnums=(1, 2))
+    ad_q, ad_qd = eqx.filter_jit(jac)(chain, q, qd, qdd)
     np.testing.assert_allclose(dq, ad_q, rtol=0, atol=1e-12 * float(jnp.max(jnp.abs(ad_q))))
     np.testing.assert_allclose(dqd, ad_qd, rtol=0, atol=1e-12 * float(jnp.max(jnp.abs(ad_qd))))

@@ -1,5 +1,6 @@
 """Manipulator and actuator models: eqs. (4)-(11) of the paper."""
 
+from jaxdelay.model import lagrangian
 from jaxdelay.model.actuator import DCMotors, actuator_matrices
 from jaxdelay.model.chain import Kinematics, OpenChain, rotation
 from jaxdelay.model.plant import Plant, join_state, split_state
@@ -13,6 +14,7 @@ __all__ = [
     "Plant",
     "actuator_matrices",
     "join_state",
+    "lagrangian",
     "paper_chain",
     "paper_motors",
     "paper_plant",

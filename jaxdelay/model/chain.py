@@ -1,15 +1,17 @@
-"""Open kinematic chains of prismatic and revolute joints; dynamics by autodiff of the Lagrangian.
+"""Open kinematic chains of prismatic and revolute joints; recursive rigid-body dynamics.
 
 Implements the manipulator part of the paper: the Lagrange-Euler equations (4), written as eq. (8),
 
     H(q) q'' + h(q, q') = tau_gen,
 
 with H the inertia matrix and h the Coriolis/centrifugal and gravity terms. Nothing is derived by
-hand per robot: H is the Hessian of the kinetic energy with respect to q', and
-
-    h(q, q') = (d/dq (H(q) q')) q' - dT/dq + dV/dq,
-
-both obtained with JAX autodiff from forward kinematics.
+hand per robot: H comes from the composite-rigid-body algorithm, h (and g(q) = h(q, 0), and
+H q'' + h) from the recursive Newton-Euler algorithm, both in spatial (Pluecker) vectors about
+the base origin, so that moving a quantity between links needs no transform: subtree sums are
+plain sums. They equal the Lagrangian's ``H = d^2 T / dq'^2`` and
+``h = (d/dq (H q')) q' - dT/dq + dV/dq``; :mod:`jaxdelay.model.lagrangian` keeps that autodiff
+formulation as the reference they are tested against (to 1e-12). T and V here are still
+computed from the forward kinematics, independently of the recursions.
 
 Kinematic convention (all vectors given in the base frame at the zero configuration q = 0):
 
@@ -307,7 +309,7 @@ def _matvec(a: Array, x: Array) -> Array:
 
 
 def _matmul(a: Array, b: Array) -> Array:
-    """``a @ b`` for stacks of small matrices."""
+    """``a @ b`` for stacks of small matrices (3x3, 6x6)."""
     return jnp.sum(a[..., :, :, None] * b[..., None, :, :], axis=-2)
 
 
@@ -324,11 +326,11 @@ def _prefix_sum(x: Array) -> Array:
     return jnp.sum(mask * _materialized(x)[None], axis=1)
 
 
-def _suffix_sum(x: Array, axis: int = 0) -> Array:
-    """``y_i = sum_{l >= i} x_l`` along ``axis`` (the links; 0 or 1)."""
-    n = x.shape[axis]
-    mask = np.triu(np.ones((n, n))).reshape(n, n, *([1] * (x.ndim - 1 - axis)))
-    return jnp.sum(mask * jnp.expand_dims(_materialized(x), axis), axis=axis + 1)
+def _suffix_sum(x: Array) -> Array:
+    """``y_i = sum_{l >= i} x_l`` over the leading (link) axis."""
+    n = x.shape[0]
+    mask = np.triu(np.ones((n, n))).reshape(n, n, *([1] * (x.ndim - 1)))
+    return jnp.sum(mask * _materialized(x)[None], axis=1)
 
 
 def _composite_rigid_body(axes, inertia) -> Array:
@@ -465,19 +467,19 @@ def _newton_euler_derivatives(axes, inertia, qd, gravity, qdd):
     inertia6 = _blocks(j_o, x, -x, mass[:, None, None] * eye)  # (n, 6, 6)
     crm_v = _motion_cross_matrix(v6)
     crf_v = -jnp.swapaxes(crm_v, -1, -2)
-    momentum = _mv6(inertia6, v6)
+    momentum = _matvec(inertia6, v6)
     composite = _suffix_sum(inertia6)
-    b_minus_d = _suffix_sum(_mm6(inertia6, crm_v) - _mm6(crf_v, inertia6))
+    b_minus_d = _suffix_sum(_matmul(inertia6, crm_v) - _matmul(crf_v, inertia6))
     h_c = _suffix_sum(momentum)
-    u = _mv6(_motion_cross_matrix(s), v_parent)
-    c = _mv6(_motion_cross_matrix(s), a_parent)
-    w = _mv6(_motion_cross_matrix(u), v_parent)
+    u = _matvec(_motion_cross_matrix(s), v_parent)
+    c = _matvec(_motion_cross_matrix(s), a_parent)
+    w = _matvec(_motion_cross_matrix(u), v_parent)
 
     # pairs (j, k): subtree j on axis 0, joint k on axis 1
     def apply(mat, vec):
-        return _mv6(mat[:, None], vec[None])
+        return _matvec(mat[:, None], vec[None])
 
-    cross_f = lambda m, f: _mv6(-jnp.swapaxes(_motion_cross_matrix(m), -1, -2), f)  # noqa: E731
+    cross_f = lambda m, f: _matvec(-jnp.swapaxes(_motion_cross_matrix(m), -1, -2), f)  # noqa: E731
     q_pairs = apply(composite, w - c) + apply(b_minus_d, u) - cross_f(u[None], h_c[:, None])
     qd_pairs = -apply(b_minus_d, s) - 2.0 * apply(composite, u) + cross_f(s[None], h_c[:, None])
     jmax = np.maximum.outer(np.arange(n), np.arange(n))  # (i, k) -> max(i, k)
@@ -487,14 +489,6 @@ def _newton_euler_derivatives(axes, inertia, qd, gravity, qdd):
     dtau_dq = jnp.sum(s[:, None] * (q_pairs[jmax, kk] + before * rigid[None]), axis=-1)
     dtau_dqd = jnp.sum(s[:, None] * qd_pairs[jmax, kk], axis=-1)
     return dtau_dq, dtau_dqd
-
-
-def _mv6(a: Array, x: Array) -> Array:
-    return jnp.sum(a * x[..., None, :], axis=-1)
-
-
-def _mm6(a: Array, b: Array) -> Array:
-    return jnp.sum(a[..., :, :, None] * b[..., None, :, :], axis=-2)
 
 
 def _check_inertias(inertias: np.ndarray) -> None:

@@ -153,9 +153,10 @@ def _coupled_accelerations_jvp(primals, tangents):
     rhs = m.a22() * plant.transfer * qd + m.b2() * u + dh
     sol = jnp.linalg.solve(lhs, jnp.concatenate([rhs[:, None], jnp.eye(n, dtype=rhs.dtype)], 1))
     qdd, lhs_inv = sol[:, 0], sol[:, 1:]
-    dtau_dq, dtau_dqd = plant.chain.inverse_dynamics_derivatives(q, qd, qdd)
     d = m.d2()
     minus_dr = jnp.zeros_like(qdd)
+    if t_q is not None or t_qd is not None:  # d/du alone needs no Newton-Euler derivatives
+        dtau_dq, dtau_dqd = plant.chain.inverse_dynamics_derivatives(q, qd, qdd)
     if t_q is not None:
         minus_dr = minus_dr + d * (dtau_dq @ t_q)
     if t_qd is not None:
