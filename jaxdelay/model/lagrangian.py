@@ -10,8 +10,9 @@ differentiation of the forward kinematics and nothing else:
 with ``Jv_i, Jw_i`` the kinematic Jacobians of link i (``jax.jacfwd`` of
 :meth:`OpenChain.forward_kinematics`) and T, V the chain's kinetic and potential energies. It
 shares no code with :mod:`jaxdelay.model.chain`'s recursions beyond the forward kinematics, so
-agreement of the two is a real check. It is slow (about 26 us per plant evaluation and 180-290 us
-per plant Jacobian on 2 CPU cores, 2.4 s / 5.4 s to compile): use it to check, not to simulate.
+agreement of the two is a real check. It is slow (issue 9 measured 26 us per plant evaluation,
+180-290 us per plant Jacobian on 2 CPU cores, 2.4 s / 5.4 s to compile): use it to check, not to
+simulate.
 
 ``LagrangianChain`` (from :func:`lagrangian_reference`) is an :class:`OpenChain` whose
 ``inertia_matrix``, ``bias_forces``, ``gravity_forces`` and ``inverse_dynamics`` use these
