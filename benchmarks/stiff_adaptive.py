@@ -58,6 +58,8 @@ T_JUMP = 1.0  # the step reference's switching time (_problems.paper_loop)
 ATOL_PER_RTOL = 1e-3  # atol = rtol * 1e-3 (joint positions ~0.01-0.1, actuator currents ~1)
 MAX_STEPS = 512  # per segment (the dense output's buffer length)
 AMPLITUDE = np.asarray(p.AMPLITUDE)
+VMAP_DELAYS = sorted([*np.linspace(0.05, 0.4, 15).tolist(), TAU])  # 16 delays, 0.2 among them
+VMAP_T1 = 5.0  # the vmap study's horizon [s]: 16 delays x ceil(T / 0.05) segments
 
 
 def sample_times(t1):
@@ -453,8 +455,8 @@ def gradient_study(solver_name, t1, rtol, fd_rtol, h=1e-3):
     g, r = jnp.asarray(1.0), jnp.asarray(rtol)
     (_, fwd_first) = c.timed(lambda: c.block(fwd(g, r)))
     (dg, grad_first) = c.timed(lambda: float(c.block(grad(g, r))))
-    t_f = c.best_time(lambda: c.block(fwd(g, r)), 2)
-    t_g = c.best_time(lambda: c.block(grad(g, r)), 2)
+    t_f = c.best_time(lambda: c.block(fwd(g, r)), 1)
+    t_g = c.best_time(lambda: c.block(grad(g, r)), 1)
     fd_same = (float(fwd(g + h, r)) - float(fwd(g - h, r))) / (2 * h)
     rt = jnp.asarray(fd_rtol)
     fd_tight = (float(fwd(g + h, rt)) - float(fwd(g - h, rt))) / (2 * h)
@@ -531,6 +533,86 @@ def vmap_study(solver_name, t1, rtol, delays, q_ref):
 # --------------------------------------------------------------------------------------------
 
 
+def print_rows(rows, goals, t1, ref_seconds, scipy_1e6, ros2_1ms):
+    c.print_table(
+        ["tool", "setting", "error (rel.)", "time [s]", "compile [s]", "steps (rej.)", "result"],
+        [
+            [
+                r["tool"],
+                r["setting"],
+                r["error"],
+                r["seconds"],
+                r.get("compile_seconds", ""),
+                f"{r['steps']} ({r.get('rejected', '-')})" if "steps" in r else "",
+                r.get("result", ""),
+            ]
+            for r in rows
+        ],
+        title=f"paper PID loop, tau = {TAU} s, T = {t1} s; error relative to the joint "
+        f"amplitudes (reference Radau MoS rtol {REF_RTOL:g}, {ref_seconds:.0f} s)",
+    )
+    c.print_table(
+        [
+            "tool",
+            "time at err<=1e-6",
+            "x Radau (goal >= 10)",
+            "time at err<=1e-3",
+            "x ROS2 1 ms (goal >= 30)",
+        ],
+        [
+            [
+                g["tool"],
+                g["seconds_at_1e6"],
+                g["speedup_vs_radau_at_1e6"],
+                g["seconds_at_1e3"],
+                g["speedup_vs_ros2_1ms_at_1e3"],
+            ]
+            for g in goals
+        ],
+        title=f"goals (cheapest run meeting the error; Radau at <= 1e-6: {scipy_1e6:.3g} s, "
+        f"ROS2 dt = 1 ms: {ros2_1ms:.3g} s)",
+    )
+
+
+def print_counts(counts):
+    c.print_table(
+        ["solver", "rtol", "steps", "f evals", "Jacobians", "f / step"],
+        [
+            [k["solver"], k["rtol"], k["steps"], k["f_evals"], k["jacobians"], k["f_per_step"]]
+            for k in counts
+        ],
+        title="evaluations (counting copy)",
+    )
+
+
+def print_grad(g):
+    print(f"\n## gradient d(loss)/d(Kp scale), {g['solver']} rtol {g['rtol']:g}")
+    print(
+        f"autodiff {g['dloss_dgain']:.8g}; central FD (h {g['fd_step']:g}) same rtol "
+        f"{g['fd_same_rtol']:.8g}, rtol {g['fd_rtol']:g} {g['fd_tight_rtol']:.8g}; "
+        f"rel. diff to the tight FD {g['rel_diff_fd_tight']:.2g}"
+    )
+    print(
+        f"grad {g['grad_seconds']:.3g} s = {g['ratio']:.2f}x forward {g['forward_seconds']:.3g} s"
+        f" (goal <= 4); compile forward {g['forward_compile_seconds']:.3g} s, grad "
+        f"{g['grad_compile_seconds']:.3g} s; grad memory {g['grad_memory_mib']:.0f} MiB"
+    )
+
+
+def print_vmap(v):
+    print(
+        f"\n## vmap over {len(v['delays'])} delays in [0.05, 0.4], {v['solver']} rtol "
+        f"{v['rtol']:g}, {v['n_seg']} segments for every delay"
+    )
+    print(
+        f"vmap {v['vmap_seconds']:.3g} s vs a loop of single solves {v['loop_seconds']:.3g} s "
+        f"({v['speedup']:.2f}x); compile vmap {v['vmap_compile_seconds']:.3g} s, single "
+        f"{v['single_compile_seconds']:.3g} s; vmap vs single "
+        f"{v['max_rel_diff_vmap_vs_single']:.2g}; error at tau = 0.2: {v['error_at_tau_0p2']:.3g}"
+        f"; steps per delay {v['steps_per_delay']}"
+    )
+
+
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="3 s horizon, fewer settings")
@@ -541,7 +623,9 @@ def main(argv=None):
         help="comma-separated diffrax solvers (default Kvaerno3,Kvaerno5,KenCarp4;"
         " 'all' for every stiff one installed)",
     )
-    parser.add_argument("--skip", default="", help="comma-separated: counts,grad,vmap")
+    parser.add_argument(
+        "--skip", default="", help="comma-separated sections: rows,counts,gradient,vmap"
+    )
     parser.add_argument("--out", default=None)
     args = parser.parse_args(argv)
     t1 = args.t1 or (3.0 if args.quick else 20.0)
@@ -562,10 +646,25 @@ def main(argv=None):
     )
     q_ref = ref[:, 0:10:2]
     print(f"reference: Radau MoS rtol {REF_RTOL:g}, {ref_seconds:.1f} s", flush=True)
+    result = dict(
+        quick=args.quick,
+        t1=t1,
+        tau=TAU,
+        diffrax=dfx.__version__,
+        reference=f"scipy Radau method of steps, rtol {REF_RTOL:g}, atol "
+        f"{REF_RTOL * 1e-3:g} ({ref_nfev} f evals)",
+        reference_seconds=ref_seconds,
+        error="max_j max_t |q_j - q_ref_j| / AMPLITUDE_j over t = 0.1, 0.2, ..., t1",
+    )
+
+    def save(**more):  # after every section, so that a stopped run keeps what it measured
+        result.update(more)
+        return c.write_json("stiff_adaptive", result, args.out)
 
     rows = []
-    for cand in candidates(t1, args.quick, solvers):
+    for cand in [] if "rows" in skip else candidates(t1, args.quick, solvers):
         rows += measure(cand, q_ref)
+        save(rows=rows)
 
     scipy_1e6 = cheapest_at(rows, "scipy Radau (MoS)", 1e-6)
     ros2_1ms = next(
@@ -590,106 +689,38 @@ def main(argv=None):
                 speedup_vs_ros2_1ms_at_1e3=ros2_1ms / t3,
             )
         )
+    save(goals=goals)
+    print_rows(rows, goals, t1, ref_seconds, scipy_1e6, ros2_1ms)
 
-    count_solver = "Kvaerno5" if "Kvaerno5" in solvers else solvers[0]
-    rtols = [1e-4, 1e-6] if args.quick else [1e-4, 1e-6, 1e-8]
-    counts = [] if "counts" in skip else count_evaluations(count_solver, t1, rtols)
-    grad = None if "grad" in skip else gradient_study(count_solver, t1, 1e-6, 1e-9)
-    delays = sorted([*np.linspace(0.05, 0.4, 15).tolist(), TAU])
-    vm = None if "vmap" in skip else vmap_study(count_solver, t1, 1e-6, delays, q_ref)
-
-    c.print_table(
-        ["tool", "setting", "error (rel.)", "time [s]", "compile [s]", "steps (rej.)", "result"],
-        [
-            [
-                r["tool"],
-                r["setting"],
-                r["error"],
-                r["seconds"],
-                r.get("compile_seconds", ""),
-                f"{r['steps']} ({r.get('rejected', '-')})" if "steps" in r else "",
-                r.get("result", ""),
-            ]
-            for r in rows
-        ],
-        title=f"paper PID loop, tau = {TAU} s, T = {t1} s; error relative to the joint "
-        f"amplitudes (reference Radau MoS rtol {REF_RTOL:g}, {ref_seconds:.0f} s)",
-    )
-    c.print_table(
-        [
-            "tool",
-            "time at err<=1e-6",
-            "x vs Radau (goal >= 10)",
-            "time at err<=1e-3",
-            "x vs ROS2 1 ms (goal >= 30)",
-        ],
-        [
-            [
-                g["tool"],
-                g["seconds_at_1e6"],
-                g["speedup_vs_radau_at_1e6"],
-                g["seconds_at_1e3"],
-                g["speedup_vs_ros2_1ms_at_1e3"],
-            ]
-            for g in goals
-        ],
-        title=f"goals (cheapest run meeting the error; Radau at <= 1e-6: {scipy_1e6:.3g} s, "
-        f"ROS2 dt = 1 ms: {ros2_1ms:.3g} s)",
-    )
-    if counts:
-        c.print_table(
-            ["solver", "rtol", "steps", "f evals", "Jacobians", "f / step"],
-            [
-                [k["solver"], k["rtol"], k["steps"], k["f_evals"], k["jacobians"], k["f_per_step"]]
-                for k in counts
-            ],
-            title="evaluations (counting copy)",
-        )
-    if grad:
-        print(f"\n## gradient d(loss)/d(Kp scale), {grad['solver']} rtol {grad['rtol']:g}")
-        print(
-            f"autodiff {grad['dloss_dgain']:.8g}; central FD (h {grad['fd_step']:g}) same rtol "
-            f"{grad['fd_same_rtol']:.8g}, rtol {grad['fd_rtol']:g} {grad['fd_tight_rtol']:.8g}; "
-            f"rel. diff to the tight FD {grad['rel_diff_fd_tight']:.2g}"
-        )
-        print(
-            f"grad {grad['grad_seconds']:.3g} s = {grad['ratio']:.2f}x forward "
-            f"{grad['forward_seconds']:.3g} s (goal <= 4); compile forward "
-            f"{grad['forward_compile_seconds']:.3g} s, grad {grad['grad_compile_seconds']:.3g} s;"
-            f" grad memory {grad['grad_memory_mib']:.0f} MiB"
-        )
-    if vm:
-        print(
-            f"\n## vmap over {len(vm['delays'])} delays in [0.05, 0.4], {vm['solver']} rtol "
-            f"{vm['rtol']:g}, {vm['n_seg']} segments for every delay"
-        )
-        print(
-            f"vmap {vm['vmap_seconds']:.3g} s vs loop of single solves {vm['loop_seconds']:.3g} "
-            f"s ({vm['speedup']:.2f}x); compile vmap {vm['vmap_compile_seconds']:.3g} s, single "
-            f"{vm['single_compile_seconds']:.3g} s; vmap vs single "
-            f"{vm['max_rel_diff_vmap_vs_single']:.2g};"
-            f" error at tau = 0.2: {vm['error_at_tau_0p2']:.3g}; steps {vm['steps_per_delay']}"
-        )
-    path = c.write_json(
-        "stiff_adaptive",
-        dict(
-            quick=args.quick,
-            t1=t1,
-            tau=TAU,
-            diffrax=dfx.__version__,
-            reference=f"scipy Radau method of steps, rtol {REF_RTOL:g}, atol "
-            f"{REF_RTOL * 1e-3:g} ({ref_nfev} f evals)",
-            reference_seconds=ref_seconds,
-            error="max_j max_t |q_j - q_ref_j| / AMPLITUDE_j over t = 0.1, 0.2, ..., t1",
-            rows=rows,
-            goals=goals,
-            counts=counts,
-            gradient=grad,
-            vmap=vm,
+    study = "Kvaerno5" if "Kvaerno5" in solvers else solvers[0]
+    t_vmap = min(t1, VMAP_T1)
+    sections = dict(
+        counts=(
+            lambda: count_evaluations(
+                study, t1, [1e-4, 1e-6] if args.quick else [1e-4, 1e-6, 1e-8]
+            ),
+            print_counts,
         ),
-        args.out,
+        gradient=(lambda: gradient_study(study, t1, 1e-6, 1e-8), print_grad),
+        vmap=(
+            lambda: vmap_study(
+                study, t_vmap, 1e-6, VMAP_DELAYS, q_ref[: len(sample_times(t_vmap))]
+            ),
+            print_vmap,
+        ),
     )
-    print(f"wrote {path}")
+    for name, (compute, show) in sections.items():
+        if name in skip:
+            continue
+        try:
+            out = compute()
+        except Exception as err:  # report and go on: the other sections still count
+            out = dict(error=f"{type(err).__name__}: {err}"[:500])
+            print(f"{name} failed: {out['error']}", flush=True)
+        else:
+            show(out)
+        save(**{name: out})
+    print(f"wrote {save()}")
 
 
 if __name__ == "__main__":
