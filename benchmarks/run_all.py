@@ -22,6 +22,7 @@ SCRIPTS = [
     "gradient",
     "design",
     "closed_loop_work_precision",
+    "stiff_adaptive",
 ]
 NO_QUICK = {"plant_throughput"}  # has no --quick flag; its defaults are already short
 
