@@ -227,6 +227,16 @@ class EvalCounter:
         return field
 
 
+def describe_results(codes):
+    """diffrax's per-segment result codes in words (1 is ``max_steps_reached``)."""
+    bad = codes[codes != dfx.RESULTS.successful._value]
+    if not bad.size:
+        return "successful"
+    if (bad == dfx.RESULTS.max_steps_reached._value).all():
+        return f"max_steps_reached in {bad.size} segments"
+    return f"diffrax codes {sorted(set(bad.tolist()))} in {bad.size} segments"
+
+
 def diffrax_solvers():
     names = ["Kvaerno3", "Kvaerno4", "Kvaerno5", "KenCarp3", "KenCarp4", "KenCarp5", "Ros3p"]
     return [n for n in names if hasattr(dfx, n)]
@@ -268,7 +278,7 @@ def diffrax_candidate(solver_name, t1, settings):
                 accepted=int(stats[:, 1].sum()),
                 rejected=int(stats[:, 2].sum()),
                 max_steps_per_segment=int(stats[:, 0].max()),
-                result="successful" if not stats[:, 3].any() else f"codes {set(stats[:, 3])}",
+                result=describe_results(stats[:, 3]),
             )
 
         return run
