@@ -4,6 +4,8 @@
 * :func:`rightmost_roots`, :func:`spectral_abscissa` -- exact spectrum (pseudospectral generator
   discretisation + Newton polish), differentiable by the implicit-function theorem.
 * :func:`critical_delay` -- smallest delay at which stability is lost.
+* :func:`worst_case_growth`, :func:`fts` -- exact finite-time stability (worst-case growth of
+  the solution operator in the M2 norm, pseudospectral discretisation).
 """
 
 from jaxdelay.stability.critical_delay import (
@@ -11,6 +13,14 @@ from jaxdelay.stability.critical_delay import (
     critical_delay,
     critical_delay_info,
     deflate_structural_zeros,
+)
+from jaxdelay.stability.fts import (
+    FTSResult,
+    fts,
+    fts_hinge,
+    layer_lower_bound,
+    state_weight,
+    worst_case_growth,
 )
 from jaxdelay.stability.paper_matrices import paper_matrices, paper_theorem1_check
 from jaxdelay.stability.spectrum import (
@@ -27,14 +37,18 @@ from jaxdelay.stability.theorem1 import Theorem1Result, pi_matrix, theorem1
 
 __all__ = [
     "CriticalDelayResult",
+    "FTSResult",
     "RootsResult",
     "Theorem1Result",
     "characteristic_matrix",
     "critical_delay",
     "critical_delay_info",
     "deflate_structural_zeros",
+    "fts",
+    "fts_hinge",
     "generator_eigenvalues",
     "generator_matrix",
+    "layer_lower_bound",
     "paper_matrices",
     "paper_theorem1_check",
     "pi_matrix",
@@ -42,5 +56,7 @@ __all__ = [
     "rightmost_roots",
     "rightmost_roots_info",
     "spectral_abscissa",
+    "state_weight",
     "theorem1",
+    "worst_case_growth",
 ]
