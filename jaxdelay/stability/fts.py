@@ -1,4 +1,4 @@
-r"""Exact finite-time stability (FTS) of the linear delay system (21): ``x' = A0 x + A1 x(t - tau)``.
+r"""Exact finite-time stability (FTS) of the linear delay system (21), x' = A0 x + A1 x(t - tau).
 
 Definition
 ----------
@@ -134,14 +134,19 @@ def state_weight(amplitude, bandwidth: float, controller_states: int = 0) -> Arr
         raise ValueError(f"bandwidth must be finite and > 0 [rad/s]; got {bandwidth}")
     n = a.size
     if controller_states not in (0, n):
-        raise ValueError(f"controller_states must be 0 or one per joint ({n}); got {controller_states}")
+        raise ValueError(
+            f"controller_states must be 0 or one per joint ({n}); got {controller_states}"
+        )
     plant = np.stack([1.0 / a**2, 1.0 / (a * w) ** 2], axis=1).reshape(-1)
     extra = (w / a) ** 2 if controller_states else np.zeros(0)
     return jnp.asarray(np.concatenate([plant, extra]))
 
 
 def _weight_factor(weight, n: int) -> Array:
-    """``L^T`` with ``R = L L^T`` (``(n, n)``); ``weight`` is ``None``, ``(n,)`` or ``(n, n)``."""
+    """``L^T`` with ``R = L L^T`` (``(n, n)``); ``weight`` is ``None``, ``(n,)`` or ``(n, n)``.
+
+    Values are checked when known (outside ``jit``); traced weights are checked for shape.
+    """
     if weight is None:
         return jnp.eye(n)
     w = jnp.asarray(weight, dtype=jnp.result_type(float))
@@ -164,6 +169,17 @@ def _expm(A: Array) -> Array:
     the paper's scaled generators reach ``||A||_1 ~ 1e7 t / tau``.
     """
     return jax.scipy.linalg.expm(A, max_squarings=64)
+
+
+def _expm1_small(X: Array, terms: int = 18) -> Array:
+    """``e^X - I`` by Taylor-Horner for ``||X||_1 <= 1`` (error ``< 1 / 19!``), else by expm."""
+    eye = jnp.eye(X.shape[0], dtype=X.dtype)
+    acc = eye
+    for k in range(terms, 1, -1):
+        acc = eye + (X @ acc) / k
+    taylor = X @ acc
+    small = jnp.max(jnp.sum(jnp.abs(X), axis=0)) <= 1.0
+    return jnp.where(small, taylor, _expm(jnp.where(small, 0.0, X)) - eye)
 
 
 def _check_N(N) -> int:
@@ -198,11 +214,9 @@ class _Operator(eqx.Module):
         return K @ K.T
 
 
-def _operator(A0, A1, tau, weight, N, history_weight) -> _Operator:
-    n = A0.shape[0]
+def _operator(A0, A1, tau, Lt, N, history_weight) -> _Operator:
     delayed = tau > 0
     tau_safe = jnp.where(delayed, tau, 1.0)
-    Lt = _weight_factor(weight, n)
     w = 0.5 * clenshaw_curtis_weights(N)  # on th in [-1, 0]: sum 1
     c = history_weight * jnp.asarray(w)
     c = c.at[0].add(1.0)
@@ -254,17 +268,18 @@ def worst_case_growth(
     """
     A0, A1, tau, history_weight = _check_inputs(A0, A1, tau, history_weight)
     N = _check_N(N)
+    Lt = _weight_factor(weight, A0.shape[0])
     ts = jnp.asarray(ts, dtype=A0.dtype)
     if ts.ndim != 1:
         raise ValueError(f"ts must be a 1-D array of times [s]; got shape {ts.shape}")
     if not isinstance(ts, jax.core.Tracer) and bool(jnp.any(ts < 0)):
         raise ValueError("ts must be >= 0 (times after the start, seconds)")
-    return _growth_at(A0, A1, tau, ts, weight, N, history_weight)
+    return _growth_at(A0, A1, tau, ts, Lt, N, history_weight)
 
 
 @eqx.filter_jit
-def _growth_at(A0, A1, tau, ts, weight, N, history_weight):
-    op = _operator(A0, A1, tau, weight, N, history_weight)
+def _growth_at(A0, A1, tau, ts, Lt, N, history_weight):
+    op = _operator(A0, A1, tau, Lt, N, history_weight)
     n = A0.shape[0]
 
     def one(t):
@@ -351,33 +366,35 @@ def fts(
     alpha = check_positive(alpha, "alpha")
     beta = check_positive(beta, "beta")
     N = _check_N(N)
-    t_max = float(check_positive(t_max, "t_max"))
+    Lt = _weight_factor(weight, A0.shape[0])
+    if isinstance(t_max, jax.core.Tracer) or not (np.isfinite(t_max) and t_max > 0):
+        raise ValueError(f"t_max must be a finite Python float > 0 [s] (static); got {t_max!r}")
+    t_max = float(t_max)
     if isinstance(n_times, bool) or not isinstance(n_times, int | np.integer) or n_times < 2:
         raise ValueError(f"n_times must be an int >= 2; got {n_times!r}")
     t_final = jnp.asarray(t_max if t_final is None else t_final, dtype=A0.dtype)
     if not isinstance(t_final, jax.core.Tracer) and not (0.0 <= float(t_final) <= t_max):
         raise ValueError(f"t_final must be in [0, t_max = {t_max}] [s]; got {float(t_final)}")
-    return _fts(A0, A1, tau, alpha, beta, weight, t_final, history_weight, t_max, int(n_times), N)
+    return _fts(A0, A1, tau, alpha, beta, Lt, t_final, history_weight, t_max, int(n_times), N)
 
 
 @eqx.filter_jit
-def _fts(A0, A1, tau, alpha, beta, weight, t_final, history_weight, t_max, n_times, N):
+def _fts(A0, A1, tau, alpha, beta, Lt, t_final, history_weight, t_max, n_times, N):
     n = A0.shape[0]
-    op = _operator(A0, A1, tau, weight, N, history_weight)
+    op = _operator(A0, A1, tau, Lt, N, history_weight)
     h = t_max / (n_times - 1)
     # times h 2^-k (k = GEOMETRIC_LEVELS..1) resolve the microsecond layers of stiff loops at
-    # t = 0+; their exponentials are the squarings that lead to e^{A_N h} (no extra expm).
+    # t = 0+; their exponentials are the squarings that lead to e^{A_N h}.
     ladder = 2.0 ** -jnp.arange(GEOMETRIC_LEVELS, 0, -1, dtype=A0.dtype)
     uniform = jnp.linspace(0.0, t_max, n_times, dtype=A0.dtype)
     ts = jnp.concatenate([uniform[:1], h * ladder, uniform[1:]])
 
-    def square(P, _):
-        return P @ P, P
-
     def ladder_of(A, dt):
-        P0 = _expm(A * (dt * 2.0**-GEOMETRIC_LEVELS))
-        step, small = jax.lax.scan(square, P0, None, GEOMETRIC_LEVELS)
-        return step, small  # e^{A dt}, e^{A dt 2^-k} for k = GEOMETRIC_LEVELS..1
+        Q0 = _expm1_small(A * (dt * 2.0**-GEOMETRIC_LEVELS))
+        # square in the form e^X - I: (I + Q)^2 - I = 2 Q + Q^2 keeps the digits of small Q
+        Q, small = jax.lax.scan(lambda Q, _: (2.0 * Q + Q @ Q, Q), Q0, None, GEOMETRIC_LEVELS)
+        eye = jnp.eye(A.shape[0], dtype=A.dtype)
+        return eye + Q, eye + small  # e^{A dt}; e^{A dt 2^-k}, k = GEOMETRIC_LEVELS..1
 
     step, small = ladder_of(op.scaled_generator, h / op.tau)
     step_ode, small_ode = ladder_of(op.ode, h)
@@ -432,9 +449,7 @@ def _fts(A0, A1, tau, alpha, beta, weight, t_final, history_weight, t_max, n_tim
     )
 
 
-def fts_hinge(
-    growth: Array, ts: Array, alpha, beta, t_target
-) -> Array:
+def fts_hinge(growth: Array, ts: Array, alpha, beta, t_target) -> Array:
     """Design loss for exact FTS: ``max(ln max_{t <= t_target} G(t) - ln(beta / alpha), 0)``.
 
     Zero when the loop is finite-time stable on ``[0, t_target]`` (``horizon >= t_target``),
@@ -478,6 +493,8 @@ def layer_lower_bound(
         # int_0^t e^{2 a u} du, stable for a -> 0
         integral = jnp.where(a == 0, t, jnp.expm1(2 * a * t) / jnp.where(a == 0, 1.0, 2 * a))
         g = jnp.exp(2 * a * t) + gain * integral
-        return jnp.where((t <= tau) & jnp.any(decoupled), jnp.max(jnp.where(decoupled, g, 0.0)), 0.0)
+        return jnp.where(
+            (t <= tau) & jnp.any(decoupled), jnp.max(jnp.where(decoupled, g, 0.0)), 0.0
+        )
 
     return jax.vmap(at)(ts)

@@ -1,0 +1,242 @@
+"""Exact finite-time stability (jaxdelay.stability.fts) against truths that do not come from it.
+
+* ``tau = 0``: ``G(t) = e^{2 a t}`` (scalar) and ``||R^{1/2} expm(A t) R^{-1/2}||_2^2`` (scipy).
+* scalar DDE ``x' = a x + b x(t - tau)``: the M2 Gramian of the map ``phi -> x(t)`` from the
+  method-of-steps fundamental solution ``X`` (closed form on ``[0, 3 tau]``),
+  ``G(t) = X(t)^2 + tau b^2 int_{max(0, t - tau)}^t X(r)^2 dr``.
+* brute force: ``jaxdelay.solve_dde`` from the maximising initial function and random ones.
+* stiff generators: the matrix exponential against scipy; gradients against finite differences.
+"""
+
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+import scipy.linalg as sl
+from scipy.integrate import quad, solve_ivp
+
+from jaxdelay.stability import fts, layer_lower_bound, state_weight, worst_case_growth
+from jaxdelay.stability.fts import _expm, clenshaw_curtis_weights
+from jaxdelay.stability.paper_matrices import paper_matrices
+from jaxdelay.stability.spectrum import generator_matrix
+
+A, B, TAU = -1.0, 0.5, 1.0
+
+
+def fundamental(t, a=A, b=B, tau=TAU):
+    """Method-of-steps fundamental solution of x' = a x + b x(t - tau), X(0) = 1, on [0, 3 tau]."""
+    t = np.asarray(t, float)
+    out = np.where(t < 0, 0.0, np.exp(a * t))
+    for k in (1, 2):
+        s = t - k * tau
+        out = out + np.where(s >= 0, b**k * s**k / math.factorial(k) * np.exp(a * s), 0.0)
+    return out
+
+
+def exact_growth(t, a=A, b=B, tau=TAU):
+    integral = quad(
+        lambda r: fundamental(r, a, b, tau) ** 2,
+        max(0.0, t - tau),
+        t,
+        points=[tau, 2 * tau],
+        limit=200,
+    )[0]
+    return fundamental(t, a, b, tau) ** 2 + tau * b**2 * integral
+
+
+def test_clenshaw_curtis_exact_for_polynomials():
+    x = np.cos(np.pi * np.arange(17) / 16)
+    w = clenshaw_curtis_weights(16)
+    for k in range(17):
+        assert np.isclose(w @ x**k, (1 - (-1) ** (k + 1)) / (k + 1), atol=1e-13)
+
+
+def test_ode_limit_scalar():
+    a = -0.7
+    ts = np.array([0.0, 0.5, 1.0, 3.0])
+    g = worst_case_growth(jnp.array([[a]]), jnp.array([[0.2]]), 0.0, ts)
+    assert np.allclose(g, np.exp(2 * (a + 0.2) * ts), rtol=1e-12)
+    res = fts(jnp.array([[a]]), jnp.array([[0.0]]), 0.0, 1.0, 2.0, t_max=2.0, n_times=11)
+    assert np.allclose(res.growth, np.exp(2 * a * np.asarray(res.ts)), rtol=1e-10)
+    assert np.isinf(res.horizon) and np.isclose(res.margin, np.log(2.0))
+
+
+def test_ode_limit_matrix_weighted():
+    rng = np.random.default_rng(0)
+    A0, A1 = rng.normal(size=(3, 3)), 0.3 * rng.normal(size=(3, 3))
+    R = np.array([1.0, 4.0, 0.25])
+    ts = np.array([0.1, 0.7, 1.3])
+    g = worst_case_growth(A0, A1, 0.0, ts, weight=R)
+    S = np.diag(np.sqrt(R))
+    ref = [np.linalg.norm(S @ sl.expm((A0 + A1) * t) @ np.linalg.inv(S), 2) ** 2 for t in ts]
+    assert np.allclose(g, ref, rtol=1e-10)
+
+
+def test_scalar_dde_against_method_of_steps_and_converges_in_N():
+    ts = np.array([0.3, 0.9, 1.5, 2.5])
+    ref = np.array([exact_growth(t) for t in ts])
+    errs = []
+    for N in (8, 16, 32):
+        g = np.asarray(worst_case_growth(jnp.array([[A]]), jnp.array([[B]]), TAU, ts, N=N))
+        errs.append(np.max(np.abs(g - ref) / ref))
+    # the exact maximiser jumps at s = t - tau: algebraic convergence, ~1/N here
+    assert errs[2] < 6e-3 and errs[2] < errs[1] < errs[0]
+    # closed-form bound for t <= tau (the row is decoupled): equal to the Gramian there
+    lb = layer_lower_bound(jnp.array([[A]]), jnp.array([[B]]), TAU, ts[:2])
+    assert np.allclose(lb, ref[:2], rtol=1e-10)
+
+
+def test_fts_horizon_and_margin_scalar_dde():
+    # unstable scalar DDE: G grows, crosses beta / alpha once
+    a, b, tau = 0.3, 0.4, 0.5
+    res = fts(jnp.array([[a]]), jnp.array([[b]]), tau, 1.0, 3.0, t_max=3.0, n_times=301, N=32)
+    T = float(res.horizon)
+    assert 0 < T < 3.0
+    g_at = worst_case_growth(jnp.array([[a]]), jnp.array([[b]]), tau, [T], N=32)
+    assert np.isclose(float(g_at[0]), 3.0, rtol=2e-3)
+    assert np.isclose(res.margin, np.log(3.0) - np.log(np.max(res.growth)))
+    assert res.margin < 0
+    # G(0) = 1 / (1 + w0) in the discrete norm
+    assert np.isclose(res.growth[0], 1.0 / (1.0 + 0.5 / (32**2 - 1)), rtol=1e-12)
+
+
+def _chebyshev_interpolant(s_nodes, values):
+    """Polynomial through the Chebyshev extremal nodes (barycentric formula), s -> (n,)."""
+    N = len(s_nodes) - 1
+    w = (-1.0) ** np.arange(N + 1)
+    w[0] *= 0.5
+    w[-1] *= 0.5
+    s_nodes, values = np.asarray(s_nodes), np.asarray(values)
+
+    def phi(s):
+        d = s - s_nodes
+        if np.any(np.abs(d) < 1e-15):
+            return values[np.argmin(np.abs(d))]
+        c = w / d
+        return (c @ values) / c.sum()
+
+    return phi
+
+
+def _simulate(A0, A1, tau, phi, t1):
+    """Method of steps with scipy (DOP853, dense output per delay interval): x(t1)."""
+    segments = [(-tau, 0.0, phi)]
+    x, t = np.asarray(phi(0.0), float), 0.0
+    while t < t1 - 1e-14:
+        t_end = min(t + tau, t1)
+        past = segments[-1][2]
+        sol = solve_ivp(
+            lambda s, y, past=past: A0 @ y + A1 @ past(s - tau),
+            (t, t_end),
+            x,
+            method="DOP853",
+            rtol=1e-11,
+            atol=1e-13,
+            dense_output=True,
+        )
+        segments.append((t, t_end, sol.sol))
+        x, t = sol.y[:, -1], t_end
+    return x
+
+
+def _m2_norm2(phi, tau, R):
+    integral = quad(lambda s: float(np.sum(phi(s) ** 2 * R)), -tau, 0.0, limit=200)[0]
+    return float(np.sum(phi(0.0) ** 2 * R)) + integral / tau
+
+
+def test_brute_force_simulation_never_exceeds_G():
+    """Simulated growth from the maximiser and from random histories (scipy method of steps)."""
+    A0 = np.array([[-0.5, 1.0], [-2.0, -0.3]])
+    A1 = np.array([[0.0, 0.0], [-0.8, 0.4]])
+    tau, R = 0.4, np.array([1.0, 0.5])
+    res = fts(A0, A1, tau, 1.0, 1e6, weight=R, t_max=2.0, n_times=41, N=32)
+    t_star, g_star = float(res.t_worst), float(res.growth_worst)
+    g_fine = float(worst_case_growth(A0, A1, tau, [t_star], weight=R, N=64)[0])
+    assert t_star > tau and abs(g_fine - g_star) / g_fine < 0.02  # discretisation error
+
+    def ratio(values):
+        phi = _chebyshev_interpolant(res.s_nodes, values)
+        x = _simulate(A0, A1, tau, phi, t_star)
+        return np.sum(x**2 * R) / _m2_norm2(phi, tau, R)
+
+    best = ratio(np.asarray(res.phi_nodes))
+    assert 0.9 * g_star <= best <= g_fine * (1 + 1e-3)  # the maximiser realises G within 10 %
+    rng = np.random.default_rng(1)
+    for _ in range(4):
+        assert ratio(rng.normal(size=res.phi_nodes.shape)) <= g_fine * (1 + 1e-3)
+
+
+@pytest.mark.slow
+def test_stiff_paper_generator_expm_matches_scipy():
+    """Printed A_L0, A_L1 (entries up to 4e6 1/s): the squarings the stiff exponential needs."""
+    A0, A1 = paper_matrices()
+    Gs = np.asarray(generator_matrix(jnp.asarray(A0), jnp.asarray(A1), 0.2, 16))
+    for t in (1e-4, 0.3):
+        ours = np.asarray(_expm(jnp.asarray(Gs * t / 0.2)))[:10]
+        ref = sl.expm(Gs * t / 0.2)[:10]
+        assert np.all(np.isfinite(ours))
+        assert np.max(np.abs(ours - ref)) <= 1e-9 * max(1.0, np.max(np.abs(ref)))
+    # the grid propagation (one exponential, repeated products) agrees with direct exponentials
+    res = fts(A0, A1, 0.2, 1.0, 1e12, t_max=1.0, n_times=11, N=16)
+    idx = jnp.array([0, 5, 20, 45, 50])
+    direct = worst_case_growth(A0, A1, 0.2, res.ts[idx], N=16)
+    assert np.allclose(res.growth[idx], direct, rtol=1e-8)
+
+
+def test_gradients_match_finite_differences():
+    a, tau = 0.2, 0.5
+
+    @jax.jit
+    def margin_and_horizon(b):
+        r = fts(jnp.array([[a]]), jnp.array([[b]]), tau, 1.0, 3.0, t_max=3.0, n_times=151, N=12)
+        return jnp.stack([r.margin, r.horizon])
+
+    b, h = 0.4, 1e-5
+    jac = np.asarray(jax.jacfwd(margin_and_horizon)(b))
+    fd = (np.asarray(margin_and_horizon(b + h)) - np.asarray(margin_and_horizon(b - h))) / (2 * h)
+    assert np.all(np.isfinite(jac)) and np.allclose(jac, fd, rtol=1e-4)
+
+    # delay gradient of G at one time
+    def g(t):
+        return worst_case_growth(jnp.array([[-1.0]]), jnp.array([[0.5]]), t, [1.2], N=12)[0]
+
+    fd = (float(g(0.6 + h)) - float(g(0.6 - h))) / (2 * h)
+    assert np.isclose(float(jax.grad(g)(0.6)), fd, rtol=1e-4)
+
+
+def test_vmap_over_delay_and_gain():
+    A0 = jnp.array([[-1.0]])
+
+    def margin(tau, b):
+        return fts(A0, jnp.array([[b]]), tau, 1.0, 2.0, t_max=3.0, n_times=151, N=12).margin
+
+    taus = jnp.array([0.0, 0.3, 0.6])
+    bs = jnp.array([0.5, 0.9, 1.3])
+    vm = jax.jit(jax.vmap(margin))(taus, bs)
+    assert np.allclose(vm, [margin(t, b) for t, b in zip(taus, bs)], rtol=1e-10)
+
+
+def test_stiff_layer_bound_and_discrete_growth_below_it():
+    """A decoupled fast row (a = -1e6 1/s): the exact layer value is tau b^2 / (2 |a|); degree-N
+    polynomial histories cannot realise the spike, so G_N stays below it and grows with N."""
+    a, b, tau = -1e6, 5e5, 0.2
+    A0, A1 = jnp.array([[a]]), jnp.array([[b]])
+    lb = float(layer_lower_bound(A0, A1, tau, [1e-4])[0])
+    assert np.isclose(lb, tau * b**2 / (2 * abs(a)), rtol=1e-9)
+    g = [float(worst_case_growth(A0, A1, tau, [1e-4], N=N)[0]) for N in (8, 16)]
+    assert g[0] < g[1] <= lb
+
+
+def test_state_weight_layout_and_errors():
+    R = state_weight([0.1, 0.2], 10.0, controller_states=2)
+    assert np.allclose(R, [100.0, 1.0, 25.0, 0.25, 1e4, 2500.0])
+    with pytest.raises(ValueError, match="tau"):
+        fts(jnp.eye(2), jnp.eye(2), -1.0, 1.0, 2.0)
+    with pytest.raises(ValueError, match="weight"):
+        worst_case_growth(jnp.eye(2), jnp.eye(2), 0.1, [0.0], weight=[1.0, -1.0])
+    with pytest.raises(ValueError, match="t_final"):
+        fts(jnp.eye(2), jnp.eye(2), 0.1, 1.0, 2.0, t_max=1.0, t_final=2.0)
+    with pytest.raises(ValueError, match="N"):
+        worst_case_growth(jnp.eye(2), jnp.eye(2), 0.1, [0.0], N=1)
