@@ -58,6 +58,10 @@ SCHEMA: dict[str, dict[str, Key]] = {
         "voltage": Key("float", 0.0, "weight of the voltage-limit excess", lo=0.0),
         "abscissa": Key("float", 0.0, "weight of the spectral-abscissa hinge [s]", lo=0.0),
         "theorem1": Key("float", 0.0, "weight of the Theorem-1 margin hinge", lo=0.0),
+        "fts": Key("float", 0.0, "weight of the exact-FTS margin hinge", lo=0.0),
+        "fts_target": Key(
+            "float", 1.0, "exact FTS: horizon the fts term asks for [s]", positive=True
+        ),
         "u_scale": Key("float", 1.0, "voltage scale of the effort term [V]", positive=True),
         "u_max": Key("float", 24.0, "voltage limit [V]", positive=True),
         "alpha": Key("float", 1.0, "Theorem 1: bound on the initial squared norm", positive=True),

@@ -13,7 +13,13 @@ term              definition                                                    
 ``voltage``       mean_i (1/T) int max(|u_i| - u_max, 0)^2 dt / u_max^2                    1
 ``abscissa``      max(sigma + abscissa_target, 0), sigma = spectral abscissa of eq. (21)   1/s
 ``theorem1``      max(-margin, 0), margin of Theorem 1 / eq. (23) at ``t_final``            1
+``fts``           max(ln max_{t <= fts_target} G(t) - ln(beta / alpha), 0), exact FTS      1
 ================  =====================================================================  ========
+
+``fts`` uses :func:`jaxdelay.stability.fts` (worst-case growth ``G`` in the M2 norm, weight
+:func:`~jaxdelay.stability.state_weight` with the joint amplitudes ``scale`` and
+:data:`FTS_BANDWIDTH`); it is zero iff the loop is finite-time stable on ``[0, fts_target]``
+for ``||phi||^2 <= alpha``, ``|x|_R^2 < beta``.
 
 The tracking terms come from :func:`jaxdelay.simulate` with the loop's Jacobian frozen
 (``"ros2-frozen"``), so a gradient costs a few forward runs. The stability terms linearise the
@@ -39,7 +45,7 @@ from jaxdelay.model.plant import Plant, join_state
 from jaxdelay.objectives import control_effort, tracking_error, voltage_excess
 from jaxdelay.optimize import OptimizeResult, minimize
 from jaxdelay.reference.base import AbstractReference
-from jaxdelay.stability import spectral_abscissa, theorem1
+from jaxdelay.stability import fts, fts_hinge, spectral_abscissa, state_weight, theorem1
 from jaxdelay.stability.validate import check_delay, check_positive
 
 __all__ = [
@@ -56,7 +62,9 @@ __all__ = [
 ]
 
 #: names of the loss terms, in the order of the table above
-LOSS_TERMS = ("tracking", "effort", "voltage", "abscissa", "theorem1")
+LOSS_TERMS = ("tracking", "effort", "voltage", "abscissa", "theorem1", "fts")
+#: bandwidth [rad/s] of the velocity weight of the ``fts`` term
+FTS_BANDWIDTH = 10.0
 
 
 class PDDesign(eqx.Module):
@@ -70,6 +78,7 @@ class PDDesign(eqx.Module):
         abscissa_target: decay rate [1/s] below which the ``abscissa`` term starts to count.
         t1, dt: horizon and step [s].  weights: ``((term, weight), ...)``.  N: Chebyshev degree.
         max_delay: static bound on ``tau`` [s] (the history buffer's length).
+        fts_target: horizon [s] the ``fts`` term asks for (static).
     """
 
     plant: Plant
@@ -88,6 +97,7 @@ class PDDesign(eqx.Module):
     weights: tuple = eqx.field(static=True)
     N: int = eqx.field(static=True)
     max_delay: float = eqx.field(static=True)
+    fts_target: float = eqx.field(static=True, default=1.0)
 
     @property
     def n(self) -> int:
@@ -146,6 +156,22 @@ class PDDesign(eqx.Module):
             )
         return out
 
+    def fts(self, gains, n_times: int = 51):
+        """Exact FTS (:func:`jaxdelay.stability.fts`) of the linearised loop on [0, fts_target]."""
+        lin = linearize(self.loop(gains))
+        R = state_weight(self.scale, FTS_BANDWIDTH)
+        return fts(
+            lin.A0,
+            lin.A1,
+            self.tau,
+            self.alpha,
+            self.beta,
+            weight=R,
+            t_max=self.fts_target,
+            n_times=n_times,
+            N=self.N,
+        )
+
     def metrics(self, gains, dt: float | None = None, trajectory: bool = False) -> dict:
         """Every metric of a gain set (traceable; vmap over gains or over :meth:`with_delay`).
 
@@ -172,6 +198,9 @@ class PDDesign(eqx.Module):
                 out["abscissa"] = jnp.maximum(m["abscissa"] + self.abscissa_target, 0.0)
             if bound:
                 out["theorem1"] = jnp.maximum(-m["theorem1_margin"], 0.0)
+        if self.weight("fts"):
+            r = self.fts(gains)
+            out["fts"] = fts_hinge(r.growth, r.ts, self.alpha, self.beta, self.fts_target)
         return out
 
     def loss(self, gains) -> Array:
@@ -200,6 +229,7 @@ def pd_design(
     abscissa_target: float = 0.0,
     N: int = 24,
     max_delay: float | None = None,
+    fts_target: float = 1.0,
 ) -> PDDesign:
     """Build and check a :class:`PDDesign`.
 
@@ -211,6 +241,7 @@ def pd_design(
         u_scale, u_max: voltage scales [V] > 0.  alpha, beta: Theorem 1 bounds > 0.
         t_final: [s] >= 0.  abscissa_target: [1/s] >= 0.  N: Chebyshev degree >= 4.
         max_delay: bound on the delays this design will be evaluated at [s]; default ``tau``.
+        fts_target: horizon [s] > 0 of the ``fts`` term.
     """
     if not isinstance(plant, Plant):
         raise ValueError(f"plant must be a jaxdelay.Plant; got {type(plant).__name__}")
@@ -262,6 +293,7 @@ def pd_design(
         weights=tuple(sorted((k, float(w)) for k, w in weights.items() if float(w) > 0)),
         N=int(N),
         max_delay=max_delay,
+        fts_target=float(check_positive(fts_target, "fts_target")),
     )
 
 

@@ -26,6 +26,7 @@ from jaxdelay.config import ConfigError, dumps
 from jaxdelay.design import LOSS_TERMS, PDDesign, formula_gains, learn_pd_gains, pd_design
 from jaxdelay.io import write_json_atomic, write_npz_atomic, write_text_atomic
 from jaxdelay.model.presets import PAPER_Q0, paper_plant
+from jaxdelay.paper.fts_table import design_loops, fts_comparison
 from jaxdelay.paper.references import AMPLITUDE, HORIZON, paper_reference
 from jaxdelay.report import Report, Section, Table
 from jaxdelay.sweep import critical_delays, delay_sweep, gain_map, reoptimize_per_delay
@@ -107,6 +108,7 @@ def _design(config, plant, q0, reference: str, t1=None, dt=None, max_delay=None)
         abscissa_target=o["abscissa_target"],
         N=o["N"],
         max_delay=max_delay,
+        fts_target=o["fts_target"],
     )
 
 
@@ -662,7 +664,12 @@ def run_compare(config: dict, out) -> dict:
             )
         )
     sec.tables.append(_loop_table(per_ref[next(iter(per_ref))]))
-    sec.figures += [str(f.relative_to(run.path)) for f in figs]
+    fts_tab, fts_fig, fts_notes, metrics["fts"] = fts_comparison(
+        design_loops(train, sets), p["tau"], fig_dir / "fts_growth.png"
+    )
+    sec.tables.append(fts_tab)
+    sec.findings += fts_notes
+    sec.figures += [str(f.relative_to(run.path)) for f in [*figs, fts_fig]]
     report = Report("jaxdelay compare", summary=False)
     report.add(sec)
     arrays = {

@@ -20,6 +20,7 @@ from jaxdelay.control import DelayedPD, eq19_gains
 from jaxdelay.linearize import linearize
 from jaxdelay.model.plant import Plant
 from jaxdelay.model.presets import PAPER_Q0
+from jaxdelay.paper.fts_table import fts_comparison, learned_pd, loop_matrices
 from jaxdelay.paper.simulation_section import controllers as simulation_controllers
 from jaxdelay.plotting import tau_chart_plot, theorem1_chart_plot
 from jaxdelay.reference import JointStep
@@ -93,13 +94,14 @@ def model_stability_section(
     ref = JointStep(q0, q0, 0.0)
     taus = np.geomspace(1e-4, 300.0, n_taus)
     rows, tables, findings, figures = [], [], [], []
-    charts, crit_marks = {}, {}
+    charts, crit_marks, fts_loops = {}, {}, {}
     summary = []
     for name in names:
         label = _LABELS[name]
         t0 = time.perf_counter()
         lin = linearize(ClosedLoop(plant, ctrls[name], ref))
         A0, A1 = np.asarray(lin.A0), np.asarray(lin.A1)
+        fts_loops[label] = (A0, A1, ctrls[name].state_size)
         info = rightmost_roots_info(A0, A1, tau, k=k, N=N)
         check = rightmost_roots_info(A0, A1, tau, k=k, N=N_check)
         absc, absc2 = float(info.abscissa), float(check.abscissa)
@@ -258,6 +260,13 @@ def model_stability_section(
             summary,
         ),
     )
+    fts_loops["learned PD (jaxdelay compare)"] = loop_matrices(plant, learned_pd(), q0)
+    fts_tab, fts_fig, fts_notes, _ = fts_comparison(
+        fts_loops, tau, out_dir / "figures" / "model_stability_fts_growth.png"
+    )
+    tables.append(fts_tab)
+    figures.append(fts_fig)
+    findings += fts_notes
     findings.append(
         "Roots past the slow ones (e.g. the 6th PD root) depend on which generator eigenvalues "
         "a given N resolves and polishes: each listed root is a genuine root (residual column), "

@@ -73,7 +73,12 @@ import numpy as np
 from jax import Array
 
 from jaxdelay.stability.spectrum import generator_matrix
-from jaxdelay.stability.validate import check_delay, check_positive, check_system
+from jaxdelay.stability.validate import (
+    check_delay,
+    check_positive,
+    check_system,
+    concrete_value,
+)
 
 __all__ = [
     "DEFAULT_FTS_N",
@@ -81,6 +86,7 @@ __all__ = [
     "clenshaw_curtis_weights",
     "fts",
     "fts_hinge",
+    "horizon_from_growth",
     "layer_lower_bound",
     "state_weight",
     "worst_case_growth",
@@ -126,10 +132,11 @@ def state_weight(amplitude, bandwidth: float, controller_states: int = 0) -> Arr
     (``omega^2 / a_i^2``). So ``|x|_R = 1`` is a deviation of one amplitude, or a velocity of one
     amplitude per ``1 / omega`` seconds. Returns ``(2n + controller_states,)``.
     """
-    a = np.asarray(amplitude, float).reshape(-1)
+    a = jnp.asarray(amplitude, dtype=jnp.result_type(float)).reshape(-1)
+    value = concrete_value(amplitude)
+    if value is not None and not np.all(np.isfinite(value) & (value > 0)):
+        raise ValueError(f"amplitude must be finite and > 0 per joint; got {value.tolist()}")
     w = float(bandwidth)
-    if not (np.all(np.isfinite(a)) and np.all(a > 0)):
-        raise ValueError(f"amplitude must be finite and > 0 per joint; got {a.tolist()}")
     if not (np.isfinite(w) and w > 0):
         raise ValueError(f"bandwidth must be finite and > 0 [rad/s]; got {bandwidth}")
     n = a.size
@@ -137,9 +144,9 @@ def state_weight(amplitude, bandwidth: float, controller_states: int = 0) -> Arr
         raise ValueError(
             f"controller_states must be 0 or one per joint ({n}); got {controller_states}"
         )
-    plant = np.stack([1.0 / a**2, 1.0 / (a * w) ** 2], axis=1).reshape(-1)
-    extra = (w / a) ** 2 if controller_states else np.zeros(0)
-    return jnp.asarray(np.concatenate([plant, extra]))
+    plant = jnp.stack([1.0 / a**2, 1.0 / (a * w) ** 2], axis=1).reshape(-1)
+    extra = (w / a) ** 2 if controller_states else jnp.zeros(0)
+    return jnp.concatenate([plant, extra])
 
 
 def _weight_factor(weight, n: int) -> Array:
@@ -151,12 +158,14 @@ def _weight_factor(weight, n: int) -> Array:
         return jnp.eye(n)
     w = jnp.asarray(weight, dtype=jnp.result_type(float))
     if w.shape == (n,):
-        if not isinstance(w, jax.core.Tracer) and not bool(jnp.all(w > 0)):
+        value = concrete_value(weight)
+        if value is not None and not np.all(value > 0):
             raise ValueError("weight must be positive (a diagonal of R > 0)")
         return jnp.diag(jnp.sqrt(w))
     if w.shape == (n, n):
         L = jnp.linalg.cholesky(0.5 * (w + w.T))
-        if not isinstance(w, jax.core.Tracer) and not bool(jnp.all(jnp.isfinite(L))):
+        value = concrete_value(weight)
+        if value is not None and not np.all(np.linalg.eigvalsh(0.5 * (value + value.T)) > 0):
             raise ValueError("weight must be symmetric positive definite")
         return L.T
     raise ValueError(f"weight must be None, ({n},) or ({n}, {n}); got shape {w.shape}")
@@ -272,7 +281,8 @@ def worst_case_growth(
     ts = jnp.asarray(ts, dtype=A0.dtype)
     if ts.ndim != 1:
         raise ValueError(f"ts must be a 1-D array of times [s]; got shape {ts.shape}")
-    if not isinstance(ts, jax.core.Tracer) and bool(jnp.any(ts < 0)):
+    ts_value = concrete_value(ts)
+    if ts_value is not None and np.any(ts_value < 0):
         raise ValueError("ts must be >= 0 (times after the start, seconds)")
     return _growth_at(A0, A1, tau, ts, Lt, N, history_weight)
 
@@ -320,6 +330,14 @@ class FTSResult(eqx.Module):
     phi_nodes: Array
     s_nodes: Array
     N: int = eqx.field(static=True)
+
+
+def horizon_from_growth(ts: Array, growth: Array, ratio) -> Array:
+    """First ``t`` with ``G(t) >= ratio`` on a grid (``FTSResult.ts``, ``.growth``), as :func:`fts`.
+
+    ``G`` does not depend on ``alpha``, ``beta``: one :func:`fts` grid serves every pair.
+    """
+    return _crossing(ts, jnp.log(growth), jnp.log(ratio))
 
 
 def _crossing(ts: Array, log_g: Array, level: Array) -> Array:
@@ -372,9 +390,11 @@ def fts(
     t_max = float(t_max)
     if isinstance(n_times, bool) or not isinstance(n_times, int | np.integer) or n_times < 2:
         raise ValueError(f"n_times must be an int >= 2; got {n_times!r}")
-    t_final = jnp.asarray(t_max if t_final is None else t_final, dtype=A0.dtype)
-    if not isinstance(t_final, jax.core.Tracer) and not (0.0 <= float(t_final) <= t_max):
-        raise ValueError(f"t_final must be in [0, t_max = {t_max}] [s]; got {float(t_final)}")
+    t_final = t_max if t_final is None else t_final
+    value = concrete_value(t_final)
+    if value is not None and not (value.shape == () and 0.0 <= float(value) <= t_max):
+        raise ValueError(f"t_final must be a scalar in [0, t_max = {t_max}] [s]; got {value}")
+    t_final = jnp.asarray(t_final, dtype=A0.dtype)
     return _fts(A0, A1, tau, alpha, beta, Lt, t_final, history_weight, t_max, int(n_times), N)
 
 

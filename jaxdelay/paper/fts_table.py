@@ -1,0 +1,183 @@
+"""Exact finite-time stability beside Theorem 1 for linearised loops (report and ``compare``).
+
+For each loop ``(A_L0, A_L1)`` at one delay: Theorem 1's horizon (eq. 23, Pi as printed), the
+exact horizon ``T*`` and margin of :func:`jaxdelay.stability.fts` (M2 norm, at N and 2N), an
+upper bound on the exact ``T*`` from :func:`jaxdelay.stability.layer_lower_bound`, and a figure
+of ``G(t)`` per loop. Norm weights: the identity (Theorem 1's ``|x|``) and the robot default
+:func:`jaxdelay.stability.state_weight` (positions by the reference amplitudes, velocities by
+amplitude x 10 rad/s).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import jax.numpy as jnp
+import numpy as np
+
+from jaxdelay.closed_loop import ClosedLoop
+from jaxdelay.control import DelayedPD
+from jaxdelay.linearize import linearize
+from jaxdelay.paper.references import AMPLITUDE
+from jaxdelay.plotting import curves
+from jaxdelay.reference import JointStep
+from jaxdelay.report import Table
+from jaxdelay.stability import (
+    fts,
+    horizon_from_growth,
+    layer_lower_bound,
+    state_weight,
+    theorem1,
+)
+
+__all__ = [
+    "BANDWIDTH",
+    "LEARNED_PD",
+    "PAIRS",
+    "design_loops",
+    "fts_comparison",
+    "learned_pd",
+    "loop_matrices",
+]
+
+#: (alpha, beta) pairs tabulated; beta / alpha = 1.2 is the paper's ratio (alpha 2.5, beta 3)
+PAIRS = ((2.5, 3.0), (1.0, 2.0), (1.0, 10.0))
+#: bandwidth [rad/s] of the default velocity weight
+BANDWIDTH = 10.0
+#: the learned PD at tau = 0.2 s of ``jaxdelay compare --config experiments/compare.toml``
+#: (``runs/compare/stages/optimize.npz``; V/m, V s/m or V/rad, V s/rad per joint)
+LEARNED_PD = {
+    "Kp": (5.19674386, 5.21342524, 0.5194431, 2.08686584, 33.0137559),
+    "Kv": (0.50132749, 0.51450184, 0.04979502, 0.19755784, 3.2063546),
+}
+
+
+def learned_pd() -> DelayedPD:
+    """The delayed PD with :data:`LEARNED_PD` gains."""
+    return DelayedPD(jnp.asarray(LEARNED_PD["Kp"]), jnp.asarray(LEARNED_PD["Kv"]))
+
+
+def loop_matrices(plant, controller, q0) -> tuple[np.ndarray, np.ndarray, int]:
+    """``(A_L0, A_L1, controller state size)`` at rest on a constant reference at ``q0``."""
+    q0 = jnp.asarray(q0, float)
+    lin = linearize(ClosedLoop(plant, controller, JointStep(q0, q0, 0.0)))
+    return np.asarray(lin.A0), np.asarray(lin.A1), controller.state_size
+
+
+def design_loops(design, gain_sets: dict) -> dict:
+    """``{label: (A_L0, A_L1, 0)}`` of a :class:`jaxdelay.design.PDDesign` per PD gain set."""
+    out = {}
+    for label, gains in gain_sets.items():
+        lin = linearize(design.loop(gains))
+        out[label] = (np.asarray(lin.A0), np.asarray(lin.A1), 0)
+    return out
+
+
+def _upper_bound_on_horizon(A0, A1, tau, weight, ratio) -> float:
+    """First ``t`` on a log grid where the closed-form layer bound on ``G`` reaches ``ratio``."""
+    ts = np.geomspace(1e-18, max(tau, 1e-18), 400)
+    lb = np.asarray(layer_lower_bound(A0, A1, tau, ts, weight=weight))
+    hit = np.nonzero(lb >= ratio)[0]
+    return float(ts[hit[0]]) if hit.size else float("inf")
+
+
+def fts_comparison(
+    loops: dict,
+    tau: float,
+    out_path,
+    *,
+    pairs=PAIRS,
+    N: int = 24,
+    t_max: float = 10.0,
+    n_times: int = 201,
+) -> tuple[Table, Path, list[str], dict]:
+    """Theorem 1 vs exact FTS for ``loops = {label: (A0, A1, controller_states)}`` at ``tau``.
+
+    Returns ``(table, figure path, findings, metrics)``; ``metrics[label]`` holds the numbers
+    of each row (JSON-ready). Cost: four :func:`~jaxdelay.stability.fts` grids per loop (two
+    weights, N and 2N).
+    """
+    rows, growth, findings, metrics = [], {}, [], {}
+    for label, (A0, A1, nz) in loops.items():
+        R = state_weight(AMPLITUDE, BANDWIDTH, controller_states=nz)
+        weights = {"identity": None, "robot": R}
+        metrics[label] = []
+        for wname, w in weights.items():
+            # G does not depend on (alpha, beta): one grid per weight and N serves every pair
+            res, fine = (
+                fts(A0, A1, tau, 1.0, 1.0, weight=w, t_max=t_max, n_times=n_times, N=k)
+                for k in (N, 2 * N)
+            )
+            for alpha, beta in pairs:
+                r = beta / alpha
+                t1h = float(theorem1(A0, A1, tau, alpha, beta).horizon)
+                T = float(horizon_from_growth(res.ts, res.growth, r))
+                T2 = float(horizon_from_growth(fine.ts, fine.growth, r))
+                row = dict(
+                    weight=wname,
+                    alpha=alpha,
+                    beta=beta,
+                    theorem1_horizon=t1h,
+                    horizon=T,
+                    horizon_2N=T2,
+                    horizon_upper_bound=_upper_bound_on_horizon(A0, A1, tau, w, r),
+                    margin=float(np.log(r) - np.log(np.max(res.growth))),
+                    margin_2N=float(np.log(r) - np.log(np.max(fine.growth))),
+                )
+                metrics[label].append(row)
+                ratio = T / t1h if t1h > 0 else float("inf")
+                rows.append(
+                    [
+                        label,
+                        wname,
+                        alpha,
+                        beta,
+                        t1h,
+                        T,
+                        T2,
+                        row["horizon_upper_bound"],
+                        row["margin"],
+                        ratio,
+                    ]
+                )
+            if wname == "robot":
+                growth[label] = (np.asarray(res.ts), np.asarray(res.growth))
+    table = Table(
+        f"Theorem 1 vs exact finite-time stability at tau = {tau} s (M2 norm of the history, "
+        f"N = {N} and {2 * N}; weight 'robot': positions / amplitude, velocities / (amplitude x "
+        f"{BANDWIDTH:g} rad/s); margin over [0, {t_max:g}] s)",
+        [
+            "design",
+            "weight",
+            "alpha",
+            "beta",
+            "Theorem 1 horizon [s]",
+            f"exact T* [s] (N={N})",
+            f"T* (N={2 * N})",
+            "T* <= (closed-form layer)",
+            "margin",
+            "T* / Theorem 1",
+        ],
+        rows,
+    )
+    fig = curves(
+        next(iter(growth.values()))[0][1:],  # t = 0 left out of the log axis
+        {k: g[1:] for k, (_, g) in growth.items()},
+        "t [s]",
+        "G(t)",
+        f"Worst-case growth G(t) at tau = {tau} s (robot weight, N = {N})",
+        out_path,
+        logx=True,
+        logy=True,
+    )
+    findings.append(
+        "Exact finite-time stability (M2 norm ||phi||^2 = |phi(0)|^2 + (1/tau) int |phi|^2): "
+        "loops with delayed velocity feedback into the motors' fast velocity loop (a22 ~ 1e5-4e7 "
+        "1/s) have a worst case made of a history spike of width 1/|a22|: it costs little in the "
+        "norm and is amplified within ~1/|a22| seconds, so G jumps to ~tau |A_L1 row|^2 / (2 "
+        "|a22|) (closed-form column) and T* is of the order of Theorem 1's horizon. Degree-N "
+        "polynomial histories cannot form that spike: the N and 2N columns then disagree and "
+        "the closed-form bound is the number to trust. Loops without it (eq. 19 PD, Kv = 0) are "
+        "converged in N and finite-time stable for seconds."
+    )
+    return table, fig, findings, metrics
