@@ -240,3 +240,44 @@ def test_state_weight_layout_and_errors():
         fts(jnp.eye(2), jnp.eye(2), 0.1, 1.0, 2.0, t_max=1.0, t_final=2.0)
     with pytest.raises(ValueError, match="N"):
         worst_case_growth(jnp.eye(2), jnp.eye(2), 0.1, [0.0], N=1)
+
+
+def test_fts_hinge_is_the_negative_part_of_the_margin():
+    from jaxdelay.stability import fts_hinge
+
+    a, b, tau = 0.3, 0.4, 0.5
+    for beta in (1.5, 50.0):
+        r = fts(jnp.array([[a]]), jnp.array([[b]]), tau, 1.0, beta, t_max=3.0, n_times=151, N=12)
+        assert np.isclose(fts_hinge(r.growth, r.ts, 1.0, beta, 3.0), max(-float(r.margin), 0.0))
+
+
+@pytest.mark.slow
+def test_design_fts_term_gradient_matches_finite_differences():
+    """The ``fts`` loss term of PDDesign on the paper robot (learned PD gains, tau = 0.2 s)."""
+    from jaxdelay.design import pd_design
+    from jaxdelay.model import PAPER_Q0, paper_plant
+    from jaxdelay.paper.fts_table import LEARNED_PD
+    from jaxdelay.paper.references import AMPLITUDE, paper_reference
+
+    plant, q0 = paper_plant(), jnp.asarray(PAPER_Q0)
+    design = pd_design(
+        plant,
+        paper_reference("step", plant, q0),
+        0.2,
+        2.0,
+        0.004,
+        AMPLITUDE,
+        weights={"fts": 1.0},
+        alpha=1.0,
+        beta=2.0,
+        fts_target=1.0,
+        N=16,
+    )
+    g = {k: jnp.asarray(v) for k, v in LEARNED_PD.items()}
+    loss, grad = jax.value_and_grad(design.loss)(g)
+    assert loss > 0
+    h = 1e-4 * float(g["Kv"][4])
+    up = {"Kp": g["Kp"], "Kv": g["Kv"].at[4].add(h)}
+    down = {"Kp": g["Kp"], "Kv": g["Kv"].at[4].add(-h)}
+    fd = (float(design.loss(up)) - float(design.loss(down))) / (2 * h)
+    assert np.isclose(float(grad["Kv"][4]), fd, rtol=1e-5)

@@ -35,6 +35,7 @@ __all__ = [
     "LEARNED_PD",
     "PAIRS",
     "design_loops",
+    "horizon_upper_bound",
     "fts_comparison",
     "learned_pd",
     "loop_matrices",
@@ -73,7 +74,7 @@ def design_loops(design, gain_sets: dict) -> dict:
     return out
 
 
-def _upper_bound_on_horizon(A0, A1, tau, weight, ratio) -> float:
+def horizon_upper_bound(A0, A1, tau, weight, ratio) -> float:
     """First ``t`` on a log grid where the closed-form layer bound on ``G`` reaches ``ratio``."""
     ts = np.geomspace(1e-18, max(tau, 1e-18), 400)
     lb = np.asarray(layer_lower_bound(A0, A1, tau, ts, weight=weight))
@@ -120,7 +121,7 @@ def fts_comparison(
                     theorem1_horizon=t1h,
                     horizon=T,
                     horizon_2N=T2,
-                    horizon_upper_bound=_upper_bound_on_horizon(A0, A1, tau, w, r),
+                    horizon_upper_bound=horizon_upper_bound(A0, A1, tau, w, r),
                     margin=float(np.log(r) - np.log(np.max(res.growth))),
                     margin_2N=float(np.log(r) - np.log(np.max(fine.growth))),
                 )
