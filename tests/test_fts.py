@@ -281,3 +281,15 @@ def test_design_fts_term_gradient_matches_finite_differences():
     down = {"Kp": g["Kp"], "Kv": g["Kv"].at[4].add(-h)}
     fd = (float(design.loss(up)) - float(design.loss(down))) / (2 * h)
     assert np.isclose(float(grad["Kv"][4]), fd, rtol=1e-5)
+
+
+def test_full_weight_equals_identity_weight_in_transformed_coordinates():
+    """|x|_R = |L^T x| with R = L L^T: G(R; A0, A1) = G(I; T A0 T^-1, T A1 T^-1), T = L^T."""
+    rng = np.random.default_rng(3)
+    A0, A1 = rng.normal(size=(2, 2)) - 2 * np.eye(2), 0.5 * rng.normal(size=(2, 2))
+    L = np.array([[1.0, 0.0], [0.7, 0.5]])
+    T, Ti = L.T, np.linalg.inv(L.T)
+    ts = [0.2, 0.9]
+    g_R = worst_case_growth(A0, A1, 0.5, ts, weight=L @ L.T, N=12)
+    g_I = worst_case_growth(T @ A0 @ Ti, T @ A1 @ Ti, 0.5, ts, N=12)
+    assert np.allclose(g_R, g_I, rtol=1e-9)

@@ -212,7 +212,7 @@ class _Operator(eqx.Module):
         """``rows @ W^{-1/2}`` for ``rows`` of shape ``(n, M)`` (node-major)."""
         n = self.Lt.shape[0]
         blocks = rows.reshape(n, -1, n) * self.c_inv_sqrt[None, :, None]
-        return (blocks @ self.Lt_inv.T).reshape(n, -1)
+        return (blocks @ self.Lt_inv).reshape(n, -1)
 
     def gram_delayed(self, rows: Array) -> Array:
         K = self.Lt @ self.right(rows)
