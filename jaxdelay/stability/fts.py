@@ -44,20 +44,26 @@ weights ``w_j`` (``sum w_j = 1``, exact for polynomials of degree ``N``):
 
 the largest eigenvalue of an ``n x n`` Gram matrix; its top right singular vector gives the
 maximising initial function (node values ``W^{-1/2} v``, a polynomial of degree ``N``).
-:func:`fts` evaluates ``G_N`` on a uniform grid with one matrix exponential ``e^{A_N h}`` and
-one ``(n x n(N+1)) @ (n(N+1) x n(N+1))`` product per step (only ``E e^{A_N t}`` is propagated);
-:func:`worst_case_growth` takes one exponential per requested time. ``jax.scipy.linalg.expm``
-(Pade 13, scaling and squaring) copes with the paper's stiff generators (entries ~1e7 1/s);
-its accuracy and the convergence in ``N`` are measured in ``tests/test_fts.py`` and
-``benchmarks/fts.py``.
+:func:`fts` evaluates ``G_N`` on a uniform grid of step ``h`` plus the times ``h 2^-k``,
+``k = 1..40`` (the layers of stiff loops at ``t = 0+`` last ~``1 / |a22|`` ~ 1e-8 s):
+``e^{A_N h 2^-40} - I`` by Taylor series, squared 40 times in the form ``(I + Q)^2 - I = 2 Q +
+Q^2`` (which keeps the digits of a small ``Q``; plain squaring of ``e^{X}`` with ``||X|| ~ 1e-7``
+loses them), then one ``(n x n(N+1)) @ (n(N+1) x n(N+1))`` product per uniform step (only
+``E e^{A_N t}`` is propagated). :func:`worst_case_growth` takes one ``expm`` per requested time,
+with up to 64 squarings (``jax.scipy.linalg.expm`` returns NaN beyond its default 16, and the
+paper's generators need ~25). Both agree with scipy's ``expm`` to ~1e-9 on the printed A_L0,
+A_L1 (``tests/test_fts.py``).
 
 Discretisation error. The discrete space holds polynomial histories of degree ``N``; node 0
 carries both ``phi(0)`` and one quadrature weight of the history, so ``G_N(0) = 1 / (1 +
 kappa w_0)`` with ``w_0 = 1 / (2 (N^2 - 1))`` (N even). Worst-case histories of the exact
 problem are discontinuous (at ``s = t - tau`` for ``t < tau``), so ``G_N -> G`` algebraically,
-not spectrally; the convergence is shown in the tests and benchmark. The horizon is the
-crossing of the grid values, interpolated linearly in ``ln G``; a crossing that recrosses
-within one step is missed (choose ``n_times`` accordingly).
+not spectrally (about ``1 / N`` on a scalar DDE, ``1 / N^2`` on the eq. (19) loop). Where a stiff
+row sees the delayed state (``x_i' = a x_i + r . x(t - tau)``, ``|a| tau >> N^2``), the exact
+worst case is a history spike of width ``1 / |a|`` that no degree-``N`` polynomial forms:
+``G_N`` then grows with ``N`` towards the closed form of :func:`layer_lower_bound` and is not
+converged; compare ``N`` with ``2 N``. The horizon is the crossing of the grid values,
+interpolated linearly in ``ln G``; a crossing that recrosses within one step is missed.
 
 Everything is traceable: ``jit``/``vmap`` over ``tau`` and the matrices (hence gains), and
 ``grad`` of ``margin`` and ``horizon`` (piecewise-smooth: through ``expm`` and the symmetric
