@@ -293,3 +293,34 @@ def test_full_weight_equals_identity_weight_in_transformed_coordinates():
     g_R = worst_case_growth(A0, A1, 0.5, ts, weight=L @ L.T, N=12)
     g_I = worst_case_growth(T @ A0 @ Ti, T @ A1 @ Ti, 0.5, ts, N=12)
     assert np.allclose(g_R, g_I, rtol=1e-9)
+
+
+@pytest.mark.slow
+def test_stiff_learned_loop_maximiser_realises_G_in_simulation():
+    """The learned PD loop (|a22| = 4e7 1/s), simulated from the N = 24 maximiser with a stiff
+    solver (scipy Radau): the growth (a rigorous lower bound on the exact G) is far above 1, so
+    the loop is not FTS there, but it is only within a factor 3 of G_N: on this stiff loop the
+    discrete evolution is not converged (the closed-form layer value is larger still)."""
+    from jaxdelay.model import PAPER_Q0, paper_plant
+    from jaxdelay.paper.fts_table import BANDWIDTH, learned_pd, loop_matrices
+    from jaxdelay.paper.references import AMPLITUDE
+
+    A0, A1, _ = loop_matrices(paper_plant(), learned_pd(), PAPER_Q0)
+    R = np.asarray(state_weight(AMPLITUDE, BANDWIDTH))
+    res = fts(A0, A1, 0.2, 1.0, 1e9, weight=R, t_max=1.0, n_times=21, N=24)
+    t_star, g_star = float(res.t_worst), float(res.growth_worst)
+    assert 0 < t_star < 0.2 and g_star > 100
+    phi = _chebyshev_interpolant(res.s_nodes, np.asarray(res.phi_nodes))
+    sol = solve_ivp(
+        lambda s, y: A0 @ y + A1 @ phi(s - 0.2),
+        (0.0, t_star),
+        phi(0.0),
+        method="Radau",
+        rtol=1e-10,
+        atol=1e-12,
+        jac=A0,
+    )
+    x = sol.y[:, -1]
+    ratio = np.sum(x**2 * R) / _m2_norm2(phi, 0.2, R)
+    assert ratio > 100 and g_star / 3 < ratio < 3 * g_star
+    assert g_star < float(layer_lower_bound(A0, A1, 0.2, [t_star], weight=R)[0])

@@ -24,8 +24,10 @@ from jaxdelay.reference import JointStep
 from jaxdelay.report import Table
 from jaxdelay.stability import (
     fts,
+    generator_eigenvalues,
     horizon_from_growth,
     layer_lower_bound,
+    spectral_abscissa,
     state_weight,
     theorem1,
 )
@@ -143,6 +145,16 @@ def fts_comparison(
                 )
             if wname == "robot":
                 growth[label] = (np.asarray(res.ts), np.asarray(res.growth))
+        # exp(A_N t) grows wherever the discrete generator has a spurious root to the right
+        spurious = float(np.max(np.asarray(generator_eigenvalues(A0, A1, tau, N)).real))
+        exact = float(spectral_abscissa(A0, A1, tau))
+        if spurious > max(exact, 0.0) + 1e-9:
+            findings.append(
+                f"{label}: the N = {N} generator has a spurious eigenvalue with real part "
+                f"{spurious:.3g} 1/s (exact abscissa {exact:.3g} 1/s), so its G_N grows for "
+                "large t: a discretisation artefact (near-neutral root chain at |s tau| ~ N); "
+                "its margin over long horizons is not to be trusted, compare N and 2N."
+            )
     table = Table(
         f"Theorem 1 vs exact finite-time stability at tau = {tau} s (M2 norm of the history, "
         f"N = {N} and {2 * N}; weight 'robot': positions / amplitude, velocities / (amplitude x "
