@@ -19,7 +19,8 @@ term              definition                                                    
 ``fts`` uses :func:`jaxdelay.stability.fts` (worst-case growth ``G`` in the M2 norm, weight
 :func:`~jaxdelay.stability.state_weight` with the joint amplitudes ``scale`` and
 :data:`FTS_BANDWIDTH`); it is zero iff the loop is finite-time stable on ``[0, fts_target]``
-for ``||phi||^2 <= alpha``, ``|x|_R^2 < beta``.
+for ``||phi||^2 <= alpha``, ``|x|_R^2 < beta`` (on a 51-point grid at Chebyshev degree ``N``;
+on stiff loops with delayed velocity feedback ``G_N`` is not converged in ``N``, see the README).
 
 The tracking terms come from :func:`jaxdelay.simulate` with the loop's Jacobian frozen
 (``"ros2-frozen"``), so a gradient costs a few forward runs. The stability terms linearise the
