@@ -190,7 +190,7 @@ def test_gradients_match_finite_differences():
 
     @jax.jit
     def margin_and_horizon(b):
-        r = fts(jnp.array([[a]]), jnp.array([[b]]), tau, 1.0, 3.0, t_max=3.0, n_times=151, N=12)
+        r = fts(jnp.array([[a]]), jnp.array([[b]]), tau, 1.0, 3.0, t_max=3.0, n_times=61, N=8)
         return jnp.stack([r.margin, r.horizon])
 
     b, h = 0.4, 1e-5
@@ -210,7 +210,7 @@ def test_vmap_over_delay_and_gain():
     A0 = jnp.array([[-1.0]])
 
     def margin(tau, b):
-        return fts(A0, jnp.array([[b]]), tau, 1.0, 2.0, t_max=3.0, n_times=151, N=12).margin
+        return fts(A0, jnp.array([[b]]), tau, 1.0, 2.0, t_max=3.0, n_times=61, N=8).margin
 
     taus = jnp.array([0.0, 0.3, 0.6])
     bs = jnp.array([0.5, 0.9, 1.3])
