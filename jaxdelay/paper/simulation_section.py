@@ -75,9 +75,12 @@ def simulation_section(
     def run(ctrl, ref, t1, delay, tol=rtol, start=x0):
         t = time.perf_counter()
         grid = jnp.linspace(0.0, t1, round(t1 / dt) + 1)
+        # the computed-torque loop at tau > 0 carries every jump forward undamped (it pins
+        # q'(t) to q'(t - tau)): about 4700 step attempts in 10 s at rtol 1e-6
         sim = simulate(
-            plant, ctrl, ref, delay, t1, x0=start, rtol=tol, atol=1e-3 * tol, saveat=grid
-        )
+            plant, ctrl, ref, delay, t1, x0=start, rtol=tol, atol=1e-3 * tol, saveat=grid,
+            max_steps=16384,
+        )  # fmt: skip
         sim = sim.raise_if_failed()
         print(
             f"  simulation {next(counter)}: {type(ctrl).__name__}, {type(ref).__name__}, "
