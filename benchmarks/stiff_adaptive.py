@@ -334,21 +334,23 @@ def jaxdelay_adaptive_candidate(t1, settings):
     def make():
         loop, y0 = p.paper_loop()
 
+        # rtol and atol are traced: one compile for every tolerance
+        solve = jax.jit(
+            lambda rtol: jd.solve_dde(
+                loop, y0, TAU, t1, rtol=rtol, atol=rtol * ATOL_PER_RTOL,
+                saveat=jnp.asarray(samples), jump_times=jnp.asarray([T_JUMP]),
+                max_steps=16384, history_steps=4096,
+            )
+        )  # fmt: skip
+
         def run(rtol):
-            kw = dict(rtol=rtol, atol=rtol * ATOL_PER_RTOL)
-            if "saveat" in params:
-                kw["saveat"] = jnp.asarray(samples)
-            if "dt" in params and params["dt"].default is inspect.Parameter.empty:
-                kw["dt"] = None
-            sol = c.block(jd.solve_dde(loop, y0, TAU, t1, **kw))
+            sol = c.block(solve(jnp.asarray(rtol)))
             ts, xs = np.asarray(sol.ts), np.asarray(sol.xs)
             q = xs[:, 0:10:2]
             if q.shape[0] != len(samples) or not np.allclose(ts, samples):
                 q = np.stack([np.interp(samples, ts, q[:, j]) for j in range(5)], axis=1)
             info = dict(result=jd.solver.RESULTS.describe(int(np.max(np.asarray(sol.result)))))
-            stats = getattr(sol, "stats", None)
-            if isinstance(stats, dict):
-                info.update({k: int(v) for k, v in stats.items() if np.ndim(v) == 0})
+            info.update(accepted=int(sol.num_steps), rejected=int(sol.num_rejected))
             return q, info
 
         return run
@@ -359,7 +361,7 @@ def jaxdelay_adaptive_candidate(t1, settings):
 def candidates(t1, quick, solvers):
     rtols = [1e-4, 1e-6] if quick else [1e-4, 1e-6, 1e-8]
     out = [diffrax_candidate(s, t1, rtols) for s in solvers]
-    adaptive = jaxdelay_adaptive_candidate(t1, rtols)
+    adaptive = jaxdelay_adaptive_candidate(t1, [1e-3, 1e-4, 1e-5, 1e-6, 1e-7, 1e-8])
     if adaptive is not None:
         out.append(adaptive)
     out.append(scipy_candidate(t1, [1e-5, 1e-6] if quick else [1e-5, 1e-6, 1e-7]))
@@ -641,6 +643,8 @@ def main(argv=None):
     t1 = args.t1 or (3.0 if args.quick else 20.0)
     if args.solvers == "all":
         solvers = diffrax_solvers()
+    elif args.solvers == "none":
+        solvers = []
     elif args.solvers:
         solvers = args.solvers.split(",")
     else:
