@@ -2,7 +2,7 @@
 
 from jaxdelay import control, model, reference, solver, stability
 from jaxdelay.closed_loop import ClosedLoop, Simulation, simulate
-from jaxdelay.linearize import Linearization, linearize
+from jaxdelay.linearization import Linearization, linearize
 from jaxdelay.model import DCMotors, OpenChain, Plant, paper_plant
 from jaxdelay.solver import RESULTS, Solution, SolverFailedError, solve_dde
 

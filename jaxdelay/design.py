@@ -34,7 +34,7 @@ from jax import Array
 from jaxdelay.closed_loop import ClosedLoop, simulate
 from jaxdelay.control.gains import eq19_gains
 from jaxdelay.control.pd import DelayedPD
-from jaxdelay.linearize import linearize
+from jaxdelay.linearization import linearize
 from jaxdelay.model.plant import Plant, join_state
 from jaxdelay.objectives import control_effort, tracking_error, voltage_excess
 from jaxdelay.optimize import OptimizeResult, minimize

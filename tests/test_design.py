@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from jaxdelay.design import learn_pd_gains, pd_design
-from jaxdelay.linearize import linearize
+from jaxdelay.linearization import linearize
 from jaxdelay.model import DCMotors, OpenChain, Plant, paper_motors
 from jaxdelay.optimize import minimize
 from jaxdelay.reference import JointStep

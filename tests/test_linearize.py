@@ -10,7 +10,7 @@ import jaxdelay as jd
 import jaxdelay.stability as st
 from jaxdelay.closed_loop import ClosedLoop, simulate
 from jaxdelay.control import DelayedPD, DelayedPID, eq19_gains
-from jaxdelay.linearize import Linearization, linearize, nominal_state
+from jaxdelay.linearization import Linearization, linearize, nominal_state
 from jaxdelay.model import DCMotors, OpenChain, Plant, join_state, paper_motors
 from jaxdelay.paper.simulation_section import controllers
 from jaxdelay.reference import JointStep

@@ -11,6 +11,12 @@ from jaxdelay.control.gains import (
     kv_critical,
     omega0_from_kp,
 )
+from jaxdelay.control.gravity import (
+    GravityCompensation,
+    GravitySource,
+    gravity_torques,
+    holding_voltage,
+)
 from jaxdelay.control.pd import DelayedPD
 from jaxdelay.control.pid import DelayedPID
 
@@ -19,11 +25,15 @@ __all__ = [
     "DelayedComputedTorque",
     "DelayedPD",
     "DelayedPID",
+    "GravityCompensation",
+    "GravitySource",
     "ReferenceSample",
     "decoupled_joint_poles",
     "effective_inertia",
     "eq19_gains",
     "eq19_gains_printed",
+    "gravity_torques",
+    "holding_voltage",
     "kp_eq19",
     "kv_critical",
     "omega0_from_kp",

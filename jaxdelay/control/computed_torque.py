@@ -14,6 +14,7 @@ from jaxdelay.control.base import (
     gain_count,
     saturate,
 )
+from jaxdelay.control.gravity import GravitySource, gravity_torques
 from jaxdelay.model.plant import Plant
 
 
@@ -25,18 +26,25 @@ class DelayedComputedTorque(AbstractController):
     unmeasurable q(t); the tracking form is what a controller can compute):
 
         a   = q_r'' + Kv e' + Kp e                                   (commanded acceleration)
-        tau = H^(q_d) a + V^(q_d, q_d') q_d' + G^(q_d)                (eq. 17)
+        tau = H^(q_d) a + V^(q_d, q_d') q_d' + G^(q_g)                (eq. 17)
         U_i = (t_i a_i - a22_i t_i q_d,i' - d2_i tau_i) / b2_i        (eq. 20, per actuator)
 
     H^, V^, G^ and the motor parameters come from ``model``, the controller's own estimate of
     the plant, so model mismatch is studied by giving it a different :class:`Plant`. With an
     exact model and no delay the joint errors obey e'' + Kv e' + Kp e = 0 exactly.
 
+    The gravity term is the law's gravity compensation: G^ at ``q_g = q_d`` (eq. 17; the delayed
+    measurement, default) or at ``q_g = q_r(t)`` (feed-forward), chosen by ``gravity_source``.
+    At rest on the reference both give ``U = -d2 G^(q_r) / b2``, the holding voltage of
+    :func:`jaxdelay.control.gravity.holding_voltage`.
+
     Args:
         model: the controller's model of the plant.
         Kp: ``(n,)`` or scalar [1/s^2], >= 0.  Kv: ``(n,)`` or scalar [1/s], >= 0.
         u_max: optional voltage limit per joint [V].
         coriolis: include V^ q_d' (default True).  gravity: include G^ (default True).
+        gravity_source: a :class:`~jaxdelay.control.GravitySource` (or its value): where G^ is
+            evaluated; default the delayed measurement (eq. 17).
     """
 
     model: Plant
@@ -45,8 +53,18 @@ class DelayedComputedTorque(AbstractController):
     u_max: Array | None
     coriolis: bool = eqx.field(static=True)
     gravity: bool = eqx.field(static=True)
+    gravity_source: GravitySource = eqx.field(static=True)
 
-    def __init__(self, model: Plant, Kp, Kv, u_max=None, coriolis=True, gravity=True):
+    def __init__(
+        self,
+        model: Plant,
+        Kp,
+        Kv,
+        u_max=None,
+        coriolis=True,
+        gravity=True,
+        gravity_source=GravitySource.DELAYED_MEASUREMENT,
+    ):
         if not isinstance(model, Plant):
             raise ValueError(f"model must be a Plant; got {type(model).__name__}")
         n = model.n
@@ -58,6 +76,14 @@ class DelayedComputedTorque(AbstractController):
         self.u_max = check_limit("u_max", u_max, n)
         self.coriolis = bool(coriolis)
         self.gravity = bool(gravity)
+        try:
+            self.gravity_source = GravitySource(gravity_source)
+        except ValueError:
+            allowed = [g.value for g in GravitySource]
+            raise ValueError(
+                f"gravity_source must be a GravitySource or one of {allowed}; "
+                f"got {gravity_source!r}"
+            ) from None
 
     @classmethod
     def critically_damped(cls, model: Plant, omega, **kwargs) -> DelayedComputedTorque:
@@ -72,10 +98,12 @@ class DelayedComputedTorque(AbstractController):
     def __call__(self, t, q_meas, qd_meas, ref: ReferenceSample, z):
         chain, motors, tr = self.model.chain, self.model.motors, self.model.transfer
         a = ref.qdd + self.Kv * (ref.qd - qd_meas) + self.Kp * (ref.q - q_meas)
-        gravity = chain.bias_forces(q_meas, jnp.zeros_like(qd_meas))
-        bias = chain.bias_forces(q_meas, qd_meas) - gravity if self.coriolis else 0.0
+        bias = 0.0
+        if self.coriolis:  # V^ q_d' = h^(q_d, q_d') - G^(q_d)
+            bias = chain.bias_forces(q_meas, qd_meas) - gravity_torques(chain, q_meas)
         if self.gravity:
-            bias = bias + gravity
+            q_g = ref.q if self.gravity_source is GravitySource.REFERENCE else q_meas
+            bias = bias + gravity_torques(chain, q_g)
         torque = chain.inertia_matrix(q_meas) @ a + bias
         u = (tr * a - motors.a22() * tr * qd_meas - motors.d2() * torque) / motors.b2()
         return saturate(u, self.u_max), z[:0]

@@ -2,7 +2,7 @@
 
 The printed A_L0, A_L1 are analysed in :mod:`jaxdelay.paper.stability_section`; here the loop is
 rebuilt from the model: plant (Tables 1-2) + controller + a constant reference at q0, linearised
-at rest on the reference by :func:`jaxdelay.linearize.linearize`, then analysed exactly
+at rest on the reference by :func:`jaxdelay.linearization.linearize`, then analysed exactly
 (characteristic roots, critical delay, tau chart) and with Theorem 1.
 """
 
@@ -17,7 +17,7 @@ import numpy as np
 
 from jaxdelay.closed_loop import ClosedLoop
 from jaxdelay.control import DelayedPD, eq19_gains
-from jaxdelay.linearize import linearize
+from jaxdelay.linearization import linearize
 from jaxdelay.model.plant import Plant
 from jaxdelay.model.presets import PAPER_Q0
 from jaxdelay.paper.simulation_section import controllers as simulation_controllers
