@@ -147,13 +147,15 @@ def _newton(loop, t, y0, iterations, rtol, atol):
     def G(y):
         return loop(t, y, y)
 
+    frozen = jax.lax.stop_gradient(loop)  # the iterations need no derivatives (see below)
+
     def body(_, carry):
         y, done, count = carry
-        r = G(y)
+        r = frozen(t, y, y)
         ok = jnp.linalg.norm(r) <= _tolerance(y, rtol, atol)
         done = done | ok
         count = count + jnp.where(done, 0, 1)
-        step = jnp.linalg.solve(jax.jacfwd(G)(y), r)
+        step = jnp.linalg.solve(jax.jacfwd(lambda v: frozen(t, v, v))(y), r)
         step = jnp.where(jnp.all(jnp.isfinite(step)) & ~done, step, 0.0)
         return y - step, done, count
 
