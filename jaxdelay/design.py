@@ -17,7 +17,9 @@ term              definition                                                    
 
 The tracking terms come from :func:`jaxdelay.simulate` with the loop's Jacobian frozen
 (``"ros2-frozen"``), so a gradient costs a few forward runs. The stability terms linearise the
-loop by autodiff at rest on the reference at t = 0 (:func:`jaxdelay.linearize`, eqs. 12-13) and
+loop by autodiff at its equilibrium with the reference held at q_r(0) (:func:`jaxdelay.linearize`,
+eqs. 12-13; Newton on F(y*, y*) = 0, whose gradient reaches the gains by the implicit-function
+theorem: under gravity y* moves with Kp) and
 evaluate :func:`jaxdelay.stability.spectral_abscissa` (implicit-function gradients) and
 :func:`jaxdelay.stability.theorem1` on (A_L0, A_L1). Terms with weight 0 are not computed.
 """

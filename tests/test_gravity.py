@@ -239,3 +239,21 @@ def test_bad_gravity_input():
     with pytest.raises(ValueError, match="iterations must be"):
         equilibrium(_loop(DelayedPD(KP, KV, gravity=GravityCompensation(_plant()))),
                     iterations=0)
+
+
+@pytest.mark.slow
+def test_design_stability_gradient_through_the_equilibrium():
+    """The design's abscissa term is linearised at y*(gains); its gradient against central
+    differences of the loss."""
+    from jaxdelay.design import pd_design
+
+    design = pd_design(_plant(), JointStep(Q_REF, Q_REF), TAU, 0.5, 0.01, 0.1,
+                       weights={"abscissa": 1.0}, abscissa_target=20.0, N=16)
+    gains = {"Kp": jnp.array([KP, 60.0]), "Kv": jnp.full(2, KV)}
+    loss = jax.jit(design.loss)
+    grad = jax.grad(design.loss)(gains)["Kp"]
+    h = 1e-3
+    for i in range(2):
+        e = jnp.zeros(2).at[i].set(h)
+        fd = (loss({**gains, "Kp": gains["Kp"] + e}) - loss({**gains, "Kp": gains["Kp"] - e}))
+        np.testing.assert_allclose(grad[i], fd / (2 * h), rtol=1e-4, atol=1e-9)

@@ -28,3 +28,23 @@ def test_readme_example_runs(monkeypatch):
     np.testing.assert_allclose(g_flat[1], 9.81 * moment, rtol=1e-12)
     assert np.all(np.abs(g_flat) < namespace["robot"].limits.effort)
     assert namespace["arm_plant"].motors.n == 6
+    # write-your-own controller: PD + gravity at the equilibrium it should have (on q_r), the
+    # library's GravityCompensation giving the same voltages, and plain PD short by e with
+    # Kp e = R_R g(q_r - e) / (N_m C_M) (point masses: g closed form)
+    q_r = np.array([0.3, 0.4])
+    lin_mine, lin_plain = namespace["lin_mine"], namespace["lin_plain"]
+    assert bool(lin_mine.converged) and bool(lin_plain.converged)
+    np.testing.assert_allclose(lin_mine.y, [0.3, 0.0, 0.4, 0.0], atol=1e-12)
+
+    def g(q):
+        c1, c12 = np.cos(q[0]), np.cos(q[0] + q[1])
+        return 9.81 * np.array([(1.3 * 0.2 + 0.7 * 0.5) * c1 + 0.7 * 0.15 * c12, 0.7 * 0.15 * c12])
+
+    e = np.asarray(q_r - lin_plain.y[::2])
+    np.testing.assert_allclose(80.0 * e, 2.0 * g(q_r - e) / (50.0 * 0.05), rtol=1e-10)
+    ref = namespace["jd"].control.ReferenceSample(q_r, np.zeros(2), np.zeros(2))
+    q_d = np.array([0.25, 0.5])
+    u_mine, _ = namespace["mine"](0.0, q_d, np.zeros(2), ref, np.zeros(0))
+    u_lib, _ = namespace["library"](0.0, q_d, np.zeros(2), ref, np.zeros(0))
+    np.testing.assert_allclose(u_mine, u_lib, rtol=1e-13)
+    np.testing.assert_allclose(namespace["sim"].q[-1], q_r, atol=1e-4)

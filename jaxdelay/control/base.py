@@ -29,7 +29,32 @@ class ReferenceSample(NamedTuple):
 
 
 class AbstractController(eqx.Module):
-    """Base class of the delayed feedback laws."""
+    """Base class of the delayed feedback laws; subclass it to write your own controller.
+
+    The closed loop (:class:`jaxdelay.ClosedLoop`) calls, at every time t,
+
+    ``u, z_dot = controller(t, q_meas, qd_meas, ref, z)``
+
+    with ``t`` the time [s] (scalar), ``q_meas = q(t - tau)`` and ``qd_meas = q'(t - tau)``
+    the delayed measurement ``(n,)`` (eq. 9), ``ref`` a :class:`ReferenceSample`
+    ``(q, qd, qdd)`` of the reference at t (not delayed), and ``z`` the controller's own state
+    ``(state_size,)`` (not delayed; an empty array when it has none). It returns the motor
+    voltages ``u`` ``(n,)`` [V] and ``z_dot`` = z' ``(state_size,)`` (``z[:0]`` when stateless).
+
+    To implement:
+
+    * fields: the gains and models, as equinox fields (array fields are pytree leaves, so
+      ``jax.grad``/``jax.vmap`` reach them; mark configuration ``eqx.field(static=True)``);
+    * :attr:`n` (property): the number of joints;
+    * ``__call__(self, t, q_meas, qd_meas, ref, z) -> (u, z_dot)``: pure jnp code (it is
+      traced by ``jax.jit`` and differentiated);
+    * optionally :attr:`state_size` (default 0) for an internal state z (e.g. an integrator).
+
+    Example: the README's "write your own controller" section (a PD with gravity compensation);
+    the library's own: :class:`~jaxdelay.control.DelayedPD` (eq. 18),
+    :class:`~jaxdelay.control.DelayedPID`, :class:`~jaxdelay.control.DelayedComputedTorque`
+    (eqs. 17, 20), and :class:`~jaxdelay.control.GravityCompensation` to add g(q) to a law.
+    """
 
     @property
     @abc.abstractmethod
@@ -45,7 +70,9 @@ class AbstractController(eqx.Module):
     def __call__(
         self, t: Array, q_meas: Array, qd_meas: Array, ref: ReferenceSample, z: Array
     ) -> tuple[Array, Array]:
-        """Voltages ``u`` ``(n,)`` [V] and ``z'`` ``(state_size,)`` from delayed measurements."""
+        """``(u, z_dot)``: voltages ``(n,)`` [V] and z' ``(state_size,)`` at time ``t`` [s] from
+        the delayed measurement ``q_meas = q(t - tau)``, ``qd_meas = q'(t - tau)`` ``(n,)``, the
+        reference sample ``ref`` at t and the controller state ``z`` ``(state_size,)``."""
 
 
 def check_gain(name: str, value, n: int, strict: bool = False) -> Array:

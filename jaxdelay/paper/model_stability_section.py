@@ -2,7 +2,8 @@
 
 The printed A_L0, A_L1 are analysed in :mod:`jaxdelay.paper.stability_section`; here the loop is
 rebuilt from the model: plant (Tables 1-2) + controller + a constant reference at q0, linearised
-at rest on the reference by :func:`jaxdelay.linearization.linearize`, then analysed exactly
+at the loop's equilibrium (Newton; under gravity the PD settles 0.5 mm below q0 on joint 4) by
+:func:`jaxdelay.linearization.linearize`, then analysed exactly
 (characteristic roots, critical delay, tau chart) and with Theorem 1.
 """
 
@@ -276,8 +277,9 @@ def model_stability_section(
         title="Stability of the robot linearised from the model (eqs. 12-13, 21, Theorem 1)",
         text=(
             "The paper plant (Tables 1-2) with each controller and a constant reference at q0 "
-            "is linearised by forward-mode autodiff at rest on the reference (`jaxdelay."
-            "linearize`): A_L0 = dF/dy(t), A_L1 = dF/dy(t - tau) with y = (x, z). Exact "
+            "is linearised by forward-mode autodiff at the loop's equilibrium, found by Newton "
+            "on F(y*, y*) = 0 (`jaxdelay.linearize`; the PD without gravity term settles 0.5 mm "
+            "below q0 on joint 4, the PID's integrator holds the weight): A_L0 = dF/dy(t), A_L1 = dF/dy(t - tau) with y = (x, z). Exact "
             "stability from det(sI - A_L0 - A_L1 e^{-s tau}) = 0 (pseudospectral generator, "
             f"Newton-polished roots, N = {N}, checked at N = {N_check}); critical delays by the "
             "eigenvalue (Kronecker) method and, independently, by bisection on a tau chart. "
