@@ -2,6 +2,9 @@
 
 from jaxdelay import control, model, reference, solver, stability
 from jaxdelay.closed_loop import ClosedLoop, Simulation, simulate
+# the module is jaxdelay.linearization; jd.linearize is its function (a module named like the
+# function would be shadowed by it)
+from jaxdelay import linearization
 from jaxdelay.linearization import Linearization, linearize
 from jaxdelay.model import DCMotors, OpenChain, Plant, paper_plant
 from jaxdelay.solver import RESULTS, Solution, SolverFailedError, solve_dde
@@ -17,6 +20,7 @@ __all__ = [
     "Solution",
     "SolverFailedError",
     "control",
+    "linearization",
     "linearize",
     "model",
     "paper_plant",

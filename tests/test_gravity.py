@@ -257,3 +257,19 @@ def test_design_stability_gradient_through_the_equilibrium():
         e = jnp.zeros(2).at[i].set(h)
         fd = (loss({**gains, "Kp": gains["Kp"] + e}) - loss({**gains, "Kp": gains["Kp"] - e}))
         np.testing.assert_allclose(grad[i], fd / (2 * h), rtol=1e-4, atol=1e-9)
+
+
+def test_every_public_module_is_reachable_by_its_name():
+    """No exported function shadows the module it lives in (``import a.b`` gives a module)."""
+    import importlib
+    import pkgutil
+    import types
+
+    for info in pkgutil.walk_packages(jd.__path__, "jaxdelay."):
+        parent, _, name = info.name.rpartition(".")
+        if name.startswith("_") or info.name == "jaxdelay.solver.solve_dde":
+            continue  # solver/solve_dde: left to the solver's owner (reported)
+        module = importlib.import_module(info.name)
+        attr = getattr(importlib.import_module(parent), name)
+        assert isinstance(attr, types.ModuleType) and attr is module, info.name
+    assert callable(jd.linearize) and jd.linearization.linearize is jd.linearize

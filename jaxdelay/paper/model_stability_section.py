@@ -27,7 +27,7 @@ from jaxdelay.reference import JointStep
 from jaxdelay.report import Row, Section, Table
 from jaxdelay.stability import critical_delay_info, rightmost_roots_info, theorem1
 from jaxdelay.stability.charts import chart_critical_delay, tau_chart, theorem1_chart
-from jaxdelay.stability.paper_matrices import PAPER_ALPHA, PAPER_BETA
+from jaxdelay.stability.printed_matrices import PAPER_ALPHA, PAPER_BETA
 
 #: controller keys accepted by :func:`model_stability_section` (and the CLI)
 CONTROLLERS = ("pd", "pid", "computed-torque")

@@ -4,15 +4,19 @@
 * :func:`rightmost_roots`, :func:`spectral_abscissa` -- exact spectrum (pseudospectral generator
   discretisation + Newton polish), differentiable by the implicit-function theorem.
 * :func:`critical_delay` -- smallest delay at which stability is lost.
+
+Modules are named for what they hold (``finite_time``: Theorem 1; ``delay_margin``: the
+critical delay; ``printed_matrices``: the paper's A_L0, A_L1) so that the functions
+``theorem1``, ``critical_delay`` and ``paper_matrices`` exported here do not shadow them (``jaxdelay.stability.finite_time`` stays importable as a module).
 """
 
-from jaxdelay.stability.critical_delay import (
+from jaxdelay.stability.delay_margin import (
     CriticalDelayResult,
     critical_delay,
     critical_delay_info,
     deflate_structural_zeros,
 )
-from jaxdelay.stability.paper_matrices import paper_matrices, paper_theorem1_check
+from jaxdelay.stability.printed_matrices import paper_matrices, paper_theorem1_check
 from jaxdelay.stability.spectrum import (
     RootsResult,
     characteristic_matrix,
@@ -23,7 +27,7 @@ from jaxdelay.stability.spectrum import (
     rightmost_roots_info,
     spectral_abscissa,
 )
-from jaxdelay.stability.theorem1 import Theorem1Result, pi_matrix, theorem1
+from jaxdelay.stability.finite_time import Theorem1Result, pi_matrix, theorem1
 
 __all__ = [
     "CriticalDelayResult",

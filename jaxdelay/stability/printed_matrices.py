@@ -100,7 +100,7 @@ def paper_theorem1_check() -> dict:
     the horizon; the printed sigma(Pi), lambda_max and T_est; and notes on the paper's internal
     inconsistencies.
     """
-    from jaxdelay.stability.theorem1 import theorem1
+    from jaxdelay.stability.finite_time import theorem1
 
     out: dict = {
         "inputs": {"alpha": PAPER_ALPHA, "beta": PAPER_BETA, "tau": PAPER_TAU},
