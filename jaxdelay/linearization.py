@@ -282,4 +282,3 @@ def linearize(
             stacklevel=2,
         )
     return Linearization(A0, A1, B, t, y, y_delayed, u, r, converged, loop.plant.n)
-

@@ -11,7 +11,6 @@ import pytest
 from scipy.optimize import fsolve
 
 import jaxdelay as jd
-import jaxdelay.stability as st
 from jaxdelay.control import (
     DelayedComputedTorque,
     DelayedPD,
@@ -64,8 +63,14 @@ def _hold_closed(q, mass_factor=1.0):
 
 def _settle(controller, x0=None):
     sim = jd.simulate(
-        _plant(), controller, JointStep(Q_REF, Q_REF), TAU, T1, x0=x0,
-        saveat=jnp.array([T1]), **TOL,
+        _plant(),
+        controller,
+        JointStep(Q_REF, Q_REF),
+        TAU,
+        T1,
+        x0=x0,
+        saveat=jnp.array([T1]),
+        **TOL,
     )
     sim.raise_if_failed()
     return np.asarray(sim.error[-1]), np.asarray(sim.qd[-1])
@@ -121,12 +126,14 @@ def test_equilibrium_against_closed_form_and_fsolve():
     eq = equilibrium(loop)
     assert bool(eq.converged) and float(eq.residual_norm) < 1e-10
     e_closed = fsolve(lambda e: KP * e - _hold_closed(Q_REF - e), np.zeros(2), xtol=1e-14)
-    np.testing.assert_allclose(eq.y, jd.model.join_state(Q_REF - e_closed, np.zeros(2)),
-                               rtol=1e-12, atol=1e-14)
+    np.testing.assert_allclose(
+        eq.y, jd.model.join_state(Q_REF - e_closed, np.zeros(2)), rtol=1e-12, atol=1e-14
+    )
     # scipy on the same vector field, from rest on the reference
     F = jax.jit(lambda y: loop(0.0, y, y))
-    y_scipy = fsolve(lambda y: np.asarray(F(jnp.asarray(y))), np.asarray(nominal_state(loop)),
-                     xtol=1e-13)
+    y_scipy = fsolve(
+        lambda y: np.asarray(F(jnp.asarray(y))), np.asarray(nominal_state(loop)), xtol=1e-13
+    )
     np.testing.assert_allclose(eq.y, y_scipy, rtol=1e-10, atol=1e-12)
     with warnings.catch_warnings():
         warnings.simplefilter("error")  # no warning at the equilibrium
@@ -220,8 +227,9 @@ def test_jit_and_vmap_over_gains():
 
     out = jax.vmap(ys)(kps)
     for kp, y in zip(kps, out):
-        e = fsolve(lambda e, kp=float(kp): kp * e - _hold_closed(Q_REF - e), np.zeros(2),
-                   xtol=1e-14)
+        e = fsolve(
+            lambda e, kp=float(kp): kp * e - _hold_closed(Q_REF - e), np.zeros(2), xtol=1e-14
+        )
         np.testing.assert_allclose(y[::2], Q_REF - e, rtol=1e-12)
 
 
@@ -237,8 +245,7 @@ def test_bad_gravity_input():
     with pytest.raises(ValueError, match="gravity_source must be"):
         DelayedComputedTorque(_plant(), 1.0, 1.0, gravity_source="up")
     with pytest.raises(ValueError, match="iterations must be"):
-        equilibrium(_loop(DelayedPD(KP, KV, gravity=GravityCompensation(_plant()))),
-                    iterations=0)
+        equilibrium(_loop(DelayedPD(KP, KV, gravity=GravityCompensation(_plant()))), iterations=0)
 
 
 @pytest.mark.slow
@@ -247,15 +254,24 @@ def test_design_stability_gradient_through_the_equilibrium():
     differences of the loss."""
     from jaxdelay.design import pd_design
 
-    design = pd_design(_plant(), JointStep(Q_REF, Q_REF), TAU, 0.5, 0.01, 0.1,
-                       weights={"abscissa": 1.0}, abscissa_target=20.0, N=16)
+    design = pd_design(
+        _plant(),
+        JointStep(Q_REF, Q_REF),
+        TAU,
+        0.5,
+        0.01,
+        0.1,
+        weights={"abscissa": 1.0},
+        abscissa_target=20.0,
+        N=16,
+    )
     gains = {"Kp": jnp.array([KP, 60.0]), "Kv": jnp.full(2, KV)}
     loss = jax.jit(design.loss)
     grad = jax.grad(design.loss)(gains)["Kp"]
     h = 1e-3
     for i in range(2):
         e = jnp.zeros(2).at[i].set(h)
-        fd = (loss({**gains, "Kp": gains["Kp"] + e}) - loss({**gains, "Kp": gains["Kp"] - e}))
+        fd = loss({**gains, "Kp": gains["Kp"] + e}) - loss({**gains, "Kp": gains["Kp"] - e})
         np.testing.assert_allclose(grad[i], fd / (2 * h), rtol=1e-4, atol=1e-9)
 
 

@@ -7,7 +7,7 @@
 
 Modules are named for what they hold (``finite_time``: Theorem 1; ``delay_margin``: the
 critical delay; ``printed_matrices``: the paper's A_L0, A_L1) so that the functions
-``theorem1``, ``critical_delay`` and ``paper_matrices`` exported here do not shadow them (``jaxdelay.stability.finite_time`` stays importable as a module).
+``theorem1``, ``critical_delay`` and ``paper_matrices`` exported here do not shadow them.
 """
 
 from jaxdelay.stability.delay_margin import (
@@ -16,6 +16,7 @@ from jaxdelay.stability.delay_margin import (
     critical_delay_info,
     deflate_structural_zeros,
 )
+from jaxdelay.stability.finite_time import Theorem1Result, pi_matrix, theorem1
 from jaxdelay.stability.printed_matrices import paper_matrices, paper_theorem1_check
 from jaxdelay.stability.spectrum import (
     RootsResult,
@@ -27,7 +28,6 @@ from jaxdelay.stability.spectrum import (
     rightmost_roots_info,
     spectral_abscissa,
 )
-from jaxdelay.stability.finite_time import Theorem1Result, pi_matrix, theorem1
 
 __all__ = [
     "CriticalDelayResult",
