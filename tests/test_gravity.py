@@ -266,7 +266,7 @@ def test_design_stability_gradient_through_the_equilibrium():
         N=16,
     )
     gains = {"Kp": jnp.array([KP, 60.0]), "Kv": jnp.full(2, KV)}
-    loss = jax.jit(design.loss)
+    loss = eqx.filter_jit(design.loss)
     grad = jax.grad(design.loss)(gains)["Kp"]
     h = 1e-3
     for i in range(2):
