@@ -13,7 +13,7 @@ from jaxdelay.control.base import (
     gain_count,
     saturate,
 )
-from jaxdelay.control.gravity import GravitySource, gravity_torques
+from jaxdelay.control.gravity import GravitySource, check_source, gravity_torques
 from jaxdelay.model.plant import Plant
 
 
@@ -75,14 +75,7 @@ class DelayedComputedTorque(AbstractController):
         self.u_max = check_limit("u_max", u_max, n)
         self.coriolis = bool(coriolis)
         self.gravity = bool(gravity)
-        try:
-            self.gravity_source = GravitySource(gravity_source)
-        except ValueError:
-            allowed = [g.value for g in GravitySource]
-            raise ValueError(
-                f"gravity_source must be a GravitySource or one of {allowed}; "
-                f"got {gravity_source!r}"
-            ) from None
+        self.gravity_source = check_source("gravity_source", gravity_source)
 
     @classmethod
     def critically_damped(cls, model: Plant, omega, **kwargs) -> DelayedComputedTorque:

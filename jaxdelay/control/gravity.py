@@ -78,13 +78,7 @@ class GravityCompensation(eqx.Module):
     def __init__(self, model: Plant, source: GravitySource | str = GravitySource.REFERENCE):
         if not isinstance(model, Plant):
             raise ValueError(f"model must be a jaxdelay.Plant; got {type(model).__name__}")
-        try:
-            self.source = GravitySource(source)
-        except ValueError:
-            allowed = [s.value for s in GravitySource]
-            raise ValueError(
-                f"source must be a GravitySource or one of {allowed}; got {source!r}"
-            ) from None
+        self.source = check_source("source", source)
         self.model = model
 
     @property
@@ -95,6 +89,17 @@ class GravityCompensation(eqx.Module):
         """U_g ``(n,)`` [V] at the reference or the delayed measurement (per ``source``)."""
         q = q_ref if self.source is GravitySource.REFERENCE else q_meas
         return holding_voltage(self.model, q)
+
+
+def check_source(name: str, value) -> GravitySource:
+    """A :class:`GravitySource` from itself or its value; the error names ``name``."""
+    try:
+        return GravitySource(value)
+    except ValueError:
+        allowed = [s.value for s in GravitySource]
+        raise ValueError(
+            f"{name} must be a GravitySource or one of {allowed}; got {value!r}"
+        ) from None
 
 
 def check_gravity(gravity, n: int) -> GravityCompensation | None:
