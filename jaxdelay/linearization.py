@@ -55,7 +55,15 @@ from jaxdelay.closed_loop import ClosedLoop
 from jaxdelay.model.plant import join_state
 from jaxdelay.reference.base import AbstractReference
 
-__all__ = ["POINTS", "Equilibrium", "Linearization", "equilibrium", "linearize", "nominal_state"]
+__all__ = [
+    "POINTS",
+    "Equilibrium",
+    "Linearization",
+    "equilibrium",
+    "held_loop",
+    "linearize",
+    "nominal_state",
+]
 
 #: the nominal points :func:`linearize` can choose by itself (``at=``)
 POINTS = ("equilibrium", "rest")
