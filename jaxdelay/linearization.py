@@ -167,7 +167,8 @@ def _newton(loop, t, y0, iterations, rtol, atol):
         step = jnp.where(jnp.all(jnp.isfinite(step)) & ~done, step, 0.0)
         return y - step, done, count
 
-    y, _, count = jax.lax.fori_loop(0, iterations, body, (y0, jnp.array(False), jnp.array(0)))
+    start = (jax.lax.stop_gradient(y0), jnp.array(False), jnp.array(0))
+    y, _, count = jax.lax.fori_loop(0, iterations, body, start)
     y = jax.lax.stop_gradient(y)
     # implicit-function theorem: one Newton step from the (stopped) root with a stopped Jacobian
     # has value y (G(y) ~ 0) and derivative -J^{-1} dG/dp with respect to the loop's parameters
