@@ -228,7 +228,7 @@ def test_jit_and_vmap_over_gains():
     out = jax.vmap(ys)(kps)
     for kp, y in zip(kps, out):
         e = fsolve(
-            lambda e, kp=float(kp): kp * e - _hold_closed(Q_REF - e), np.zeros(2), xtol=1e-14
+            lambda e, kp=float(kp): kp * e - _hold_closed(Q_REF - e), np.zeros(2), xtol=1e-12
         )
         np.testing.assert_allclose(y[::2], Q_REF - e, rtol=1e-12)
 
