@@ -19,7 +19,7 @@ from scipy.integrate import quad, solve_ivp
 
 from jaxdelay.stability import fts, layer_lower_bound, state_weight, worst_case_growth
 from jaxdelay.stability.fts import _expm, clenshaw_curtis_weights
-from jaxdelay.stability.paper_matrices import paper_matrices
+from jaxdelay.stability.printed_matrices import paper_matrices
 from jaxdelay.stability.spectrum import generator_matrix
 
 A, B, TAU = -1.0, 0.5, 1.0
