@@ -1,8 +1,10 @@
 """jaxdelay: differentiable models, delayed closed loops and stability for robot manipulators."""
 
-from jaxdelay import control, model, reference, solver, stability
+# jaxdelay.linearization is the module, jd.linearize its function (a module named like the
+# function would be shadowed by it)
+from jaxdelay import control, linearization, model, reference, solver, stability
 from jaxdelay.closed_loop import ClosedLoop, Simulation, simulate
-from jaxdelay.linearize import Linearization, linearize
+from jaxdelay.linearization import Linearization, linearize
 from jaxdelay.model import DCMotors, OpenChain, Plant, paper_plant
 from jaxdelay.solver import RESULTS, Solution, SolverFailedError, solve_dde
 
@@ -17,6 +19,7 @@ __all__ = [
     "Solution",
     "SolverFailedError",
     "control",
+    "linearization",
     "linearize",
     "model",
     "paper_plant",

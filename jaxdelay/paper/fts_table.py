@@ -17,7 +17,7 @@ import numpy as np
 
 from jaxdelay.closed_loop import ClosedLoop
 from jaxdelay.control import DelayedPD
-from jaxdelay.linearize import linearize
+from jaxdelay.linearization import linearize
 from jaxdelay.paper.references import AMPLITUDE
 from jaxdelay.plotting import curves
 from jaxdelay.reference import JointStep

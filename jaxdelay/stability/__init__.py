@@ -6,9 +6,13 @@
 * :func:`critical_delay` -- smallest delay at which stability is lost.
 * :func:`worst_case_growth`, :func:`fts` -- exact finite-time stability (worst-case growth of
   the solution operator in the M2 norm, pseudospectral discretisation).
+
+Modules are named for what they hold (``theorem1_condition``: Theorem 1; ``delay_margin``: the
+critical delay; ``printed_matrices``: the paper's A_L0, A_L1) so that the functions
+``theorem1``, ``critical_delay`` and ``paper_matrices`` exported here do not shadow them.
 """
 
-from jaxdelay.stability.critical_delay import (
+from jaxdelay.stability.delay_margin import (
     CriticalDelayResult,
     critical_delay,
     critical_delay_info,
@@ -23,7 +27,8 @@ from jaxdelay.stability.fts import (
     state_weight,
     worst_case_growth,
 )
-from jaxdelay.stability.paper_matrices import paper_matrices, paper_theorem1_check
+from jaxdelay.stability.printed_matrices import paper_matrices, paper_theorem1_check
+from jaxdelay.stability.theorem1_condition import Theorem1Result, pi_matrix, theorem1
 from jaxdelay.stability.spectrum import (
     RootsResult,
     characteristic_matrix,
@@ -34,7 +39,6 @@ from jaxdelay.stability.spectrum import (
     rightmost_roots_info,
     spectral_abscissa,
 )
-from jaxdelay.stability.theorem1 import Theorem1Result, pi_matrix, theorem1
 
 __all__ = [
     "CriticalDelayResult",
