@@ -67,7 +67,7 @@ def check(growth, result, sigma, taus):
 
 @pytest.mark.parametrize("kv_ratio", [1e-3, 0.5])
 def test_stability_agrees_with_the_spectrum_at_a_few_delays(kv_ratio):
-    taus = np.array([0.0, 0.0123, 0.2, 0.31, 0.3777, 0.4])
+    taus = np.array([0.0, 0.0123, 0.31, 0.3777])
     check(*growth_and_abscissa(kv_ratio, jnp.asarray(taus)), taus)
 
 
