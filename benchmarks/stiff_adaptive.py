@@ -706,6 +706,8 @@ def main(argv=None):
     save(goals=goals)
     print_rows(rows, goals, t1, ref_seconds, scipy_1e6, ros2_1ms)
 
+    if not solvers:  # the diffrax studies below need a diffrax solver
+        return
     study = "Kvaerno5" if "Kvaerno5" in solvers else solvers[0]
     t_vmap = min(t1, VMAP_T1)
     sections = dict(
