@@ -17,8 +17,7 @@ from jaxdelay.solver import RESULTS, solve_dde
 def pure_delay(a, tau, t):
     """x' = a x(t - tau), x = 1 for t <= 0: sum_k a^k (t - (k - 1) tau)_+^k / k!."""
     return sum(
-        a**k * max(t - (k - 1) * tau, 0.0) ** k / math.factorial(k)
-        for k in range(int(t / tau) + 2)
+        a**k * max(t - (k - 1) * tau, 0.0) ** k / math.factorial(k) for k in range(int(t / tau) + 2)
     )
 
 
@@ -37,7 +36,9 @@ def forced(a, b, t_jump):
 @pytest.mark.parametrize("tau", [1.0, 0.7, 0.2 + 1e-3])
 def test_pure_delay_matches_method_of_steps_closed_form(tau):
     ts = jnp.linspace(0.0, 3.0, 13)
-    sol = solve_dde(lambda t, x, xd, a: -xd, jnp.ones(1), tau, 3.0, rtol=1e-10, atol=1e-12, saveat=ts)
+    sol = solve_dde(
+        lambda t, x, xd, a: -xd, jnp.ones(1), tau, 3.0, rtol=1e-10, atol=1e-12, saveat=ts
+    )
     exact = np.array([pure_delay(-1.0, tau, float(t)) for t in ts])
     assert int(sol.result) == RESULTS.SUCCESSFUL
     np.testing.assert_allclose(np.asarray(sol.xs[:, 0]), exact, atol=2e-10)
@@ -54,7 +55,13 @@ def test_step_input_error_against_closed_form_falls_at_order_four_with_declared_
     steps, errors = [], []
     for rtol in (1e-5, 1e-7, 1e-9, 1e-11):
         sol = solve_dde(
-            forced(a, b, t_jump), jnp.ones(1), tau, t1, rtol=rtol, atol=rtol, saveat=ts,
+            forced(a, b, t_jump),
+            jnp.ones(1),
+            tau,
+            t1,
+            rtol=rtol,
+            atol=rtol,
+            saveat=ts,
             jump_times=jnp.asarray([t_jump]),
         )
         steps.append(int(sol.num_steps))
@@ -62,7 +69,9 @@ def test_step_input_error_against_closed_form_falls_at_order_four_with_declared_
     slope = -np.polyfit(np.log(steps), np.log(errors), 1)[0]
     assert errors[-1] < 1e-10
     assert slope > 3.5, (steps, errors)
-    undeclared = solve_dde(forced(a, b, t_jump), jnp.ones(1), tau, t1, rtol=1e-9, atol=1e-9, saveat=ts)
+    undeclared = solve_dde(
+        forced(a, b, t_jump), jnp.ones(1), tau, t1, rtol=1e-9, atol=1e-9, saveat=ts
+    )
     err_undeclared = np.max(np.abs(np.asarray(undeclared.xs[:, 0]) - exact))
     assert err_undeclared < 1e-6  # error control still bounds it, at the cost of more steps
     assert int(undeclared.num_steps) + int(undeclared.num_rejected) > steps[2]
@@ -73,10 +82,17 @@ def test_zero_delay_is_the_ode_and_matches_expm():
     a1 = jnp.array([[0.5, 0.0], [1.0, -0.3]])
     x0 = jnp.array([1.0, -2.0])
     sol = solve_dde(
-        lambda t, x, xd, args: a0 @ x + a1 @ xd, x0, 0.0, 1.5, rtol=1e-10, atol=1e-12,
+        lambda t, x, xd, args: a0 @ x + a1 @ xd,
+        x0,
+        0.0,
+        1.5,
+        rtol=1e-10,
+        atol=1e-12,
         saveat=jnp.array([0.5, 1.5]),
     )
-    exact = np.stack([scipy.linalg.expm(np.asarray(a0 + a1) * t) @ np.asarray(x0) for t in (0.5, 1.5)])
+    exact = np.stack(
+        [scipy.linalg.expm(np.asarray(a0 + a1) * t) @ np.asarray(x0) for t in (0.5, 1.5)]
+    )
     np.testing.assert_allclose(np.asarray(sol.xs), exact, rtol=1e-8, atol=1e-12)
 
 
@@ -105,8 +121,14 @@ def test_stiff_linear_dde_matches_scipy_radau_method_of_steps():
     lam_j, b_j = jnp.asarray(lam), jnp.asarray(b)
     sol = solve_dde(
         lambda t, x, xd, args: lam_j * x - b_j @ xd + jnp.where(t >= 0.4, 1.0, 0.0),
-        jnp.ones(3), tau, t1, rtol=1e-8, atol=1e-11, saveat=jnp.asarray(samples),
-        history_steps=8192, max_steps=20000,
+        jnp.ones(3),
+        tau,
+        t1,
+        rtol=1e-8,
+        atol=1e-11,
+        saveat=jnp.asarray(samples),
+        history_steps=8192,
+        max_steps=20000,
         jump_times=jnp.asarray([0.4]),
     )
     assert int(sol.result) == 0
@@ -124,8 +146,12 @@ def test_vmap_over_delays_equals_single_solves():
     single = np.array([float(final(t)) for t in taus])
     # batched linear algebra rounds differently, and a step decision may flip: equal to tolerance
     np.testing.assert_allclose(np.asarray(batched), single, rtol=1e-8)
-    exact = np.array([pure_delay(-1.0, float(t), 2.0) + 0.5 * step_response(-1.0, float(t), 0.6, 2.0)
-                      for t in taus[1:]])  # fmt: skip
+    exact = np.array(
+        [
+            pure_delay(-1.0, float(t), 2.0) + 0.5 * step_response(-1.0, float(t), 0.6, 2.0)
+            for t in taus[1:]
+        ]
+    )
     np.testing.assert_allclose(single[1:], exact, atol=1e-7)
 
 

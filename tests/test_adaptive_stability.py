@@ -53,7 +53,9 @@ def check(growth, result, sigma, taus):
     for g, r, s, tau in zip(growth, result, sigma, taus, strict=True):
         where = f"tau = {tau:.4f} s, sigma = {s:.3f} 1/s, growth {g:.3g}"
         if s < 0:
-            assert r == 0, f"solver failed ({jd.RESULTS.describe(int(r))}) on a stable loop: {where}"
+            assert r == 0, (
+                f"solver failed ({jd.RESULTS.describe(int(r))}) on a stable loop: {where}"
+            )
         if s < -0.1:
             assert g < 1.0, f"a stable loop grew: {where}"
         if s > 0.1:

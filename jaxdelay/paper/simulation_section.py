@@ -202,8 +202,8 @@ def simulation_section(
         title="Simulation: the delayed closed loop (Figs. 5-8)",
         text=(
             f"Paper plant (Tables 1-2), initial state at rest at q0 with a constant history, "
-            f"latency tau in the measured q and q'. Adaptive Rodas4 (L-stable Rosenbrock, order 4) at "
-            f"rtol {rtol} (atol {1e-3 * rtol:g}), stepping onto the step's jump and its echoes "
+            "latency tau in the measured q and q'. Adaptive Rodas4 (L-stable Rosenbrock, order 4) "
+            f"at rtol {rtol} (atol {1e-3 * rtol:g}), stepping onto the step's jump and its echoes "
             f"t_j + k tau, output every {dt} s. "
             "Controllers, both with a 5 rad/s bandwidth without delay: PID on voltages with "
             "Kp = 5 N_v C_E, Ki = 5 Kp / 4, Kv = 0; the proposed delayed computed torque (eq. 17 "

@@ -204,9 +204,7 @@ def adaptive_solve(
 
         # f, df/dx and df/dt from one batched JVP (the vector field is traced once)
         basis = jnp.eye(n + 1, dtype=dtype)
-        f0s, tangents = jax.vmap(
-            lambda v: jax.jvp(f_of_state_time, (x, t), (v[:n], v[n]))
-        )(basis)
+        f0s, tangents = jax.vmap(lambda v: jax.jvp(f_of_state_time, (x, t), (v[:n], v[n])))(basis)
         f0, jac, f_t = f0s[0], tangents[:n].T, tangents[n]
 
         def stage_field(ts, xs):

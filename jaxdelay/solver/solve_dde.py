@@ -126,8 +126,22 @@ def _solve(
 
 @eqx.filter_jit
 def _solve_adaptive(
-    vector_field, past, tau, args, rtol, atol, jump_times, saveat, dt0, *, t0, t1, max_steps,
-    history_steps, max_delay, divergence_bound,
+    vector_field,
+    past,
+    tau,
+    args,
+    rtol,
+    atol,
+    jump_times,
+    saveat,
+    dt0,
+    *,
+    t0,
+    t1,
+    max_steps,
+    history_steps,
+    max_delay,
+    divergence_bound,
 ):
     dtype = tau.dtype
     if max_delay is None:
@@ -136,8 +150,18 @@ def _solve_adaptive(
         tau_ok = (tau >= 0.0) & (tau <= max_delay)
         tau_c = jnp.clip(tau, 0.0, max_delay)
     out = adaptive_solve(
-        vector_field, past, tau_c, args, t0=t0, t1=t1, rtol=rtol, atol=atol,
-        jump_times=jump_times, max_steps=max_steps, history_steps=history_steps, dt0=dt0,
+        vector_field,
+        past,
+        tau_c,
+        args,
+        t0=t0,
+        t1=t1,
+        rtol=rtol,
+        atol=atol,
+        jump_times=jump_times,
+        max_steps=max_steps,
+        history_steps=history_steps,
+        dt0=dt0,
         divergence_bound=divergence_bound,
     )
     dense = out.dense

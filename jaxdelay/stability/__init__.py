@@ -28,7 +28,6 @@ from jaxdelay.stability.fts import (
     worst_case_growth,
 )
 from jaxdelay.stability.printed_matrices import paper_matrices, paper_theorem1_check
-from jaxdelay.stability.theorem1_condition import Theorem1Result, pi_matrix, theorem1
 from jaxdelay.stability.spectrum import (
     RootsResult,
     characteristic_matrix,
@@ -39,6 +38,7 @@ from jaxdelay.stability.spectrum import (
     rightmost_roots_info,
     spectral_abscissa,
 )
+from jaxdelay.stability.theorem1_condition import Theorem1Result, pi_matrix, theorem1
 
 __all__ = [
     "CriticalDelayResult",

@@ -34,8 +34,8 @@ import jax.numpy as jnp
 import numpy as np
 from jax import Array
 
-from jaxdelay.stability.theorem1_condition import theorem1
 from jaxdelay.stability.spectrum import DEFAULT_N, spectral_abscissa
+from jaxdelay.stability.theorem1_condition import theorem1
 from jaxdelay.stability.validate import check_delay, check_grid, check_positive, check_system
 
 __all__ = [
