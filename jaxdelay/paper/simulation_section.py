@@ -76,10 +76,11 @@ def simulation_section(
         t = time.perf_counter()
         grid = jnp.linspace(0.0, t1, round(t1 / dt) + 1)
         # the computed-torque loop at tau > 0 carries every jump forward undamped (it pins
-        # q'(t) to q'(t - tau)): about 4700 step attempts in 10 s at rtol 1e-6
+        # q'(t) to q'(t - tau)): about 4700 step attempts in 10 s at rtol 1e-6, over a thousand
+        # of them within one delay after the step
         sim = simulate(
             plant, ctrl, ref, delay, t1, x0=start, rtol=tol, atol=1e-3 * tol, saveat=grid,
-            max_steps=16384,
+            max_steps=16384, history_steps=4096,
         )  # fmt: skip
         sim = sim.raise_if_failed()
         print(
