@@ -74,18 +74,24 @@ def simulation_section(
 
     def run(ctrl, ref, t1, delay, tol=rtol, start=x0):
         t = time.perf_counter()
-        grid = jnp.linspace(0.0, t1, round(t1 / dt) + 1)
-        # the computed-torque loop at tau > 0 carries every jump forward undamped (it pins
-        # q'(t) to q'(t - tau)): about 4700 step attempts in 10 s at rtol 1e-6, over a thousand
-        # of them within one delay after the step
-        sim = simulate(
-            plant, ctrl, ref, delay, t1, x0=start, rtol=tol, atol=1e-3 * tol, saveat=grid,
-            max_steps=16384, history_steps=4096,
-        )  # fmt: skip
+        if isinstance(ctrl, DelayedComputedTorque) and delay > 0:
+            # eq. (20) leaves a22 t (q'(t) - q'(t - tau)) in the plant: a neutral-like loop in
+            # which every velocity jump recurs, nearly undamped, one delay later. Resolving each
+            # echo to rtol 1e-6 takes more than 16 000 adaptive steps in 10 s, so this loop runs
+            # on the fixed-step L-stable ROS2 grid (whose damping smooths the echoes; first order)
+            sim = simulate(plant, ctrl, ref, delay, t1, dt, x0=start, method="ros2")
+            how = f"ROS2 dt = {dt} s"
+        else:
+            grid = jnp.linspace(0.0, t1, round(t1 / dt) + 1)
+            sim = simulate(
+                plant, ctrl, ref, delay, t1, x0=start, rtol=tol, atol=1e-3 * tol, saveat=grid,
+                max_steps=16384, history_steps=4096,
+            )  # fmt: skip
+            how = f"Rodas4 rtol {tol:g}"
         sim = sim.raise_if_failed()
         print(
             f"  simulation {next(counter)}: {type(ctrl).__name__}, {type(ref).__name__}, "
-            f"tau = {delay} s, {t1} s, rtol {tol:g}: {int(sim.num_steps)} steps "
+            f"tau = {delay} s, {t1} s, {how}: {int(sim.num_steps)} steps "
             f"({time.perf_counter() - t:.1f} s)",
             file=sys.stderr,
             flush=True,
@@ -205,7 +211,9 @@ def simulation_section(
             f"Paper plant (Tables 1-2), initial state at rest at q0 with a constant history, "
             "latency tau in the measured q and q'. Adaptive Rodas4 (L-stable Rosenbrock, order 4) "
             f"at rtol {rtol} (atol {1e-3 * rtol:g}), stepping onto the step's jump and its echoes "
-            f"t_j + k tau, output every {dt} s. "
+            f"t_j + k tau, output every {dt} s; the delayed computed-torque loop (tau > 0) on "
+            f"fixed-step ROS2 at dt = {dt} s instead, since its velocity jumps recur undamped "
+            "every delay (a neutral-like loop that would take over 16 000 adaptive steps). "
             "Controllers, both with a 5 rad/s bandwidth without delay: PID on voltages with "
             "Kp = 5 N_v C_E, Ki = 5 Kp / 4, Kv = 0; the proposed delayed computed torque (eq. 17 "
             "through eq. 20, exact model) with Kp = 25 1/s^2, Kv = 10 1/s. Table 4's gains are not "
