@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import signal
 import sys
 
 from jaxdelay.io import check_output_dir
@@ -187,6 +188,9 @@ def main(argv=None) -> int:
 
     jax.config.update("jax_enable_x64", True)
     args = build_parser().parse_args(argv)
+    # Ctrl-C raises KeyboardInterrupt (handled below) even when the parent started this process
+    # with SIGINT ignored (Python then keeps it ignored: background shells, some test runners)
+    signal.signal(signal.SIGINT, signal.default_int_handler)
     try:
         return args.func(args)
     except ValueError as e:

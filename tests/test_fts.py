@@ -18,7 +18,7 @@ import scipy.linalg as sl
 from scipy.integrate import quad, solve_ivp
 
 from jaxdelay.stability import fts, layer_lower_bound, state_weight, worst_case_growth
-from jaxdelay.stability.fts import _expm, clenshaw_curtis_weights
+from jaxdelay.stability.exact_fts import _expm, clenshaw_curtis_weights
 from jaxdelay.stability.printed_matrices import paper_matrices
 from jaxdelay.stability.spectrum import generator_matrix
 

@@ -7,9 +7,10 @@
 * :func:`worst_case_growth`, :func:`fts` -- exact finite-time stability (worst-case growth of
   the solution operator in the M2 norm, pseudospectral discretisation).
 
-Modules are named for what they hold (``theorem1_condition``: Theorem 1; ``delay_margin``: the
-critical delay; ``printed_matrices``: the paper's A_L0, A_L1) so that the functions
-``theorem1``, ``critical_delay`` and ``paper_matrices`` exported here do not shadow them.
+Modules are named for what they hold (``theorem1_condition``: Theorem 1; ``exact_fts``: the
+exact finite-time growth; ``delay_margin``: the critical delay; ``printed_matrices``: the
+paper's A_L0, A_L1) so that the functions ``theorem1``, ``fts``, ``critical_delay`` and
+``paper_matrices`` exported here do not shadow them.
 """
 
 from jaxdelay.stability.delay_margin import (
@@ -18,7 +19,7 @@ from jaxdelay.stability.delay_margin import (
     critical_delay_info,
     deflate_structural_zeros,
 )
-from jaxdelay.stability.fts import (
+from jaxdelay.stability.exact_fts import (
     FTSResult,
     fts,
     fts_hinge,
