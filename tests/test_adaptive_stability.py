@@ -24,7 +24,7 @@ EARLY, LATE = (2.0, 3.0), (5.0, 6.0)  # windows whose peak velocities are compar
 GAP = LATE[0] - EARLY[0]
 
 
-def growth_and_abscissa(kv_ratio, taus):
+def growth_and_abscissa(kv_ratio, taus, max_steps=16384):
     plant = jd.paper_plant()
     q0 = jnp.asarray(jd.model.PAPER_Q0)
     nvce = plant.motors.back_emf_gain()
@@ -38,26 +38,29 @@ def growth_and_abscissa(kv_ratio, taus):
     @jax.vmap
     def run(tau):
         sim = jd.simulate(plant, pd, ref, tau, T1, rtol=1e-5, atol=1e-10, saveat=ts,
-                          max_steps=16384)  # fmt: skip
+                          max_steps=max_steps)  # fmt: skip
         speed = jnp.max(jnp.abs(sim.qd / amp), axis=1)
         early = jnp.max(jnp.where((ts >= EARLY[0]) & (ts <= EARLY[1]), speed, 0.0))
         late = jnp.max(jnp.where((ts >= LATE[0]) & (ts <= LATE[1]), speed, 0.0))
-        return late / early, sim.result
+        return late / early, late / jnp.max(speed), sim.result
 
-    growth, result = run(taus)
+    growth, relative, result = run(taus)
     sigma = jax.vmap(lambda tau: spectral_abscissa(lin.A0, lin.A1, tau))(taus)
-    return np.asarray(growth), np.asarray(result), np.asarray(sigma)
+    return np.asarray(growth), np.asarray(relative), np.asarray(result), np.asarray(sigma)
 
 
-def check(growth, result, sigma, taus):
-    for g, r, s, tau in zip(growth, result, sigma, taus, strict=True):
-        where = f"tau = {tau:.4f} s, sigma = {s:.3f} 1/s, growth {g:.3g}"
+def check(growth, relative, result, sigma, taus):
+    """``growth``: late / early window peak speed; ``relative``: late peak / overall peak."""
+    for g, rel, r, s, tau in zip(growth, relative, result, sigma, taus, strict=True):
+        where = f"tau = {tau:.4f} s, sigma = {s:.3f} 1/s, growth {g:.3g}, late/peak {rel:.3g}"
         if s < 0:
             assert r == 0, (
                 f"solver failed ({jd.RESULTS.describe(int(r))}) on a stable loop: {where}"
             )
         if s < -0.1:
-            assert g < 1.0, f"a stable loop grew: {where}"
+            # a well-damped response may sit at the tolerance's noise floor in both windows, so
+            # it is compared with its own transient: the late motion stays below the step's
+            assert rel < 1.0 and (s > -0.5 or rel < 0.1), f"a stable loop grew: {where}"
         if s > 0.1:
             assert g > 1.0 or r != 0, f"an unstable loop looked stable: {where}"
         if s > 0.1 and r == 0:
@@ -77,6 +80,9 @@ def test_stability_agrees_with_the_spectrum_at_a_few_delays(kv_ratio):
 @pytest.mark.parametrize("kv_ratio", [1e-3, 0.5])
 def test_stability_agrees_with_the_spectrum_at_50_delays(kv_ratio):
     taus = np.linspace(0.0, 0.4, 50)
-    growth, result, sigma = growth_and_abscissa(kv_ratio, jnp.asarray(taus))
-    check(growth, result, sigma, taus)
+    # at tau ~ 8 ms with Kv = 0.5 N_v C_E about 24 000 step attempts: the neutral-like velocity
+    # loop re-creates a layer at the tolerance level at each of the ~1500 echoes
+    out = growth_and_abscissa(kv_ratio, jnp.asarray(taus), max_steps=32768)
+    check(*out, taus)
+    sigma = out[-1]
     assert np.any(sigma > 0.1) and np.any(sigma < -0.1)  # both regimes were exercised

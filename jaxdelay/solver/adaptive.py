@@ -227,7 +227,16 @@ def adaptive_solve(
         factor = jnp.where(accept, factor, jnp.minimum(factor, 1.0))
         factor = jnp.where(accept & state.rejected_last, jnp.minimum(factor, 1.0), factor)
         factor = jnp.where(accept, factor, jnp.minimum(factor, 0.5))
-        h_next = jax.lax.stop_gradient(h * factor)
+        # a step cut short (by a breakpoint or by h <= tau) says little about the size the error
+        # allows: after an accepted cut step keep the previous proposal, scaled down only if
+        # even the short step's error asked for it (otherwise, with breakpoints a few ulps to
+        # milliseconds apart, the proposal would collapse to the gaps between them)
+        cut = h < state.h
+        h_next = h * factor
+        h_next = jnp.where(
+            accept & cut, jnp.maximum(h_next, state.h * jnp.minimum(factor, 1.0)), h_next
+        )
+        h_next = jax.lax.stop_gradient(h_next)
 
         # --- bookkeeping ---------------------------------------------------------------
         i = state.n_accepted
