@@ -45,7 +45,7 @@ from jaxdelay.control.gains import eq19_gains
 from jaxdelay.control.pd import DelayedPD
 from jaxdelay.linearization import linearize
 from jaxdelay.model.plant import Plant, join_state
-from jaxdelay.objectives import control_effort, tracking_error, voltage_excess
+from jaxdelay.design.objectives import control_effort, tracking_error, voltage_excess
 from jaxdelay.optimize import OptimizeResult, minimize
 from jaxdelay.reference.base import AbstractReference
 from jaxdelay.stability import fts, fts_hinge, spectral_abscissa, state_weight, theorem1
