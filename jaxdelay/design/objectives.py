@@ -11,6 +11,8 @@ from jax import Array
 
 from jaxdelay.closed_loop import Simulation
 
+__all__ = ["control_effort", "tracking_error", "voltage_excess"]
+
 
 def _time_average(ts: Array, values: Array) -> Array:
     """(1/T) int_0^T values dt per column, trapezoidal rule; ``values`` ``(N+1, n)``."""

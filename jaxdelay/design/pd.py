@@ -1,34 +1,26 @@
-"""Design problems for the voltage PD of eq. (18): metrics, a weighted loss, and learning.
+"""The delayed-PD design with gains as ``{"Kp", "Kv"}`` dicts (deprecated: use the typed layer).
 
-A :class:`PDDesign` fixes everything but the gains ``{"Kp": (n,), "Kv": (n,)}``: the plant, a
-reference, the delay, the simulation horizon and the weights of the loss terms. Its
-:meth:`~PDDesign.metrics` returns every design metric of a gain set (per joint where that makes
-sense), and :meth:`~PDDesign.loss` their weighted combination, a differentiable scalar:
+Deprecated, kept so that existing code runs unchanged: :func:`pd_design` builds a
+:class:`PDDesign`, a thin wrapper over a :class:`~jaxdelay.design.DesignProblem` whose terms are
+the six typed terms of :mod:`jaxdelay.design.terms`, named here by :data:`LOSS_TERMS`:
 
 ================  =====================================================================  ========
-term              definition                                                             unit
+name              typed term (:mod:`jaxdelay.design.terms`)                              unit
 ================  =====================================================================  ========
-``tracking``      mean_i (1/T) int ((q_ref,i - q_i) / scale_i)^2 dt (normalised ISE)       1
-``effort``        mean_i (1/T) int (u_i / u_scale)^2 dt                                    1
-``voltage``       mean_i (1/T) int max(|u_i| - u_max, 0)^2 dt / u_max^2                    1
-``abscissa``      max(sigma + abscissa_target, 0), sigma = spectral abscissa of eq. (21)   1/s
-``theorem1``      max(-margin, 0), margin of Theorem 1 / eq. (23) at ``t_final``            1
-``fts``           max(ln max_{t <= fts_target} G(t) - ln(beta / alpha), 0), exact FTS      1
+``tracking``      :class:`~jaxdelay.design.Tracking` (``scale``)                         1
+``effort``        :class:`~jaxdelay.design.Effort` (``u_scale``)                         1
+``voltage``       :class:`~jaxdelay.design.VoltageExcess` (``u_max``)                    1
+``abscissa``      :class:`~jaxdelay.design.AbscissaHinge` (``abscissa_target``, ``N``)   1/s
+``theorem1``      :class:`~jaxdelay.design.Theorem1Margin` (``alpha, beta, t_final``)    1
+``fts``           :class:`~jaxdelay.design.FTSMargin` (``alpha, beta, fts_target``,        1
+                  state weight of the joint amplitudes and :data:`FTS_BANDWIDTH`)
 ================  =====================================================================  ========
 
-``fts`` uses :func:`jaxdelay.stability.fts` (worst-case growth ``G`` in the M2 norm, weight
-:func:`~jaxdelay.stability.state_weight` with the joint amplitudes ``scale`` and
-:data:`FTS_BANDWIDTH`); it is zero iff the loop is finite-time stable on ``[0, fts_target]``
-for ``||phi||^2 <= alpha``, ``|x|_R^2 < beta`` (on a 51-point grid at Chebyshev degree ``N``;
-on stiff loops with delayed velocity feedback ``G_N`` is not converged in ``N``, see the README).
+The same problem in the typed API::
 
-The tracking terms come from :func:`jaxdelay.simulate` with the loop's Jacobian frozen
-(``"ros2-frozen"``), so a gradient costs a few forward runs. The stability terms linearise the
-loop by autodiff at its equilibrium with the reference held at q_r(0) (:func:`jaxdelay.linearize`,
-eqs. 12-13; Newton on F(y*, y*) = 0, whose gradient reaches the gains by the implicit-function
-theorem: under gravity y* moves with Kp) and
-evaluate :func:`jaxdelay.stability.spectral_abscissa` (implicit-function gradients) and
-:func:`jaxdelay.stability.theorem1` on (A_L0, A_L1). Terms with weight 0 are not computed.
+    problem = DesignProblem(plant, reference, tau, t1, dt, (Tracking(scale),), x0=x0)
+    problem.loss(DelayedPD(Kp, Kv))
+    learn(problem, DelayedPD(Kp, Kv), DerivativeTime())
 """
 
 from __future__ import annotations
@@ -38,182 +30,45 @@ import dataclasses
 import equinox as eqx
 import jax.numpy as jnp
 import numpy as np
-from jax import Array
 
-from jaxdelay.closed_loop import ClosedLoop, simulate
 from jaxdelay.control.gains import eq19_gains
 from jaxdelay.control.pd import DelayedPD
-from jaxdelay.linearization import linearize
-from jaxdelay.model.plant import Plant, join_state
-from jaxdelay.design.objectives import control_effort, tracking_error, voltage_excess
-from jaxdelay.optimize import OptimizeResult, minimize
+from jaxdelay.design.learning import learn
+from jaxdelay.design.parametrization import PARAMETRIZATIONS, parametrization_from_name
+from jaxdelay.design.problem import DesignProblem
+from jaxdelay.design.terms import (
+    AbscissaHinge,
+    Effort,
+    FTSMargin,
+    Theorem1Margin,
+    Tracking,
+    VoltageExcess,
+    check_weight,
+)
+from jaxdelay.model.plant import Plant
+from jaxdelay.optimize import OptimizeResult
 from jaxdelay.reference.base import AbstractReference
-from jaxdelay.stability import fts, fts_hinge, spectral_abscissa, state_weight, theorem1
-from jaxdelay.stability.validate import check_delay, check_positive
+from jaxdelay.stability import state_weight
+from jaxdelay.stability.validate import check_delay
 
 __all__ = [
+    "FTS_BANDWIDTH",
     "LOSS_TERMS",
     "PARAMETRIZATIONS",
     "PDDesign",
     "formula_gains",
+    "from_design_variables",
     "gain_arrays",
     "learn_pd_gains",
     "pd_design",
-    "from_design_variables",
     "to_design_variables",
     "with_max_delay",
 ]
 
-#: names of the loss terms, in the order of the table above
+#: names of the loss terms, in the order of the table above (and of ``PDDesign.problem.terms``)
 LOSS_TERMS = ("tracking", "effort", "voltage", "abscissa", "theorem1", "fts")
 #: bandwidth [rad/s] of the velocity weight of the ``fts`` term
 FTS_BANDWIDTH = 10.0
-
-
-class PDDesign(eqx.Module):
-    """A delayed-PD design problem; build it with :func:`pd_design` (which checks the input).
-
-    Attributes:
-        plant, reference: the loop's plant and reference.  scale: ``(n,)`` joint amplitudes
-            [m or rad] that normalise the tracking error.  tau: delay [s] (a leaf: vmap over it).
-        x0: ``(2n,)`` initial (and history) plant state.  u_scale [V], u_max [V]: voltage scales.
-        alpha, beta: Theorem 1 bounds on squared norms.  t_final: where its margin is taken [s].
-        abscissa_target: decay rate [1/s] below which the ``abscissa`` term starts to count.
-        t1, dt: horizon and step [s].  weights: ``((term, weight), ...)``.  N: Chebyshev degree.
-        max_delay: static bound on ``tau`` [s] (the history buffer's length).
-        fts_target: horizon [s] the ``fts`` term asks for (static).
-    """
-
-    plant: Plant
-    reference: AbstractReference
-    scale: Array
-    tau: Array
-    x0: Array
-    u_scale: Array
-    u_max: Array
-    alpha: Array
-    beta: Array
-    t_final: Array
-    abscissa_target: Array
-    t1: float = eqx.field(static=True)
-    dt: float = eqx.field(static=True)
-    weights: tuple = eqx.field(static=True)
-    N: int = eqx.field(static=True)
-    max_delay: float = eqx.field(static=True)
-    fts_target: float = eqx.field(static=True, default=1.0)
-
-    @property
-    def n(self) -> int:
-        return self.plant.n
-
-    def weight(self, term: str) -> float:
-        return dict(self.weights).get(term, 0.0)
-
-    def with_delay(self, tau) -> PDDesign:
-        """The same problem at delay ``tau`` (traceable; must stay <= ``max_delay``)."""
-        return eqx.tree_at(lambda d: d.tau, self, jnp.asarray(tau, float))
-
-    def loop(self, gains) -> ClosedLoop:
-        _check_gain_keys(gains)
-        return ClosedLoop(self.plant, DelayedPD(gains["Kp"], gains["Kv"]), self.reference)
-
-    def simulate(self, gains, dt: float | None = None):
-        """The delayed closed loop with these gains (``dt`` overrides the design's step)."""
-        _check_gain_keys(gains)
-        return simulate(
-            self.plant,
-            DelayedPD(gains["Kp"], gains["Kv"]),
-            self.reference,
-            self.tau,
-            self.t1,
-            self.dt if dt is None else dt,
-            x0=self.x0,
-            method="ros2-frozen",
-            max_delay=self.max_delay,
-        )
-
-    def _tracking_metrics(self, gains, dt=None, trajectory=False) -> dict:
-        sim = self.simulate(gains, dt)
-        tracking = tracking_error(sim, self.scale)
-        out = {
-            "tracking": tracking,
-            "effort": control_effort(sim, self.u_scale),
-            "voltage": voltage_excess(sim, self.u_max) / self.u_max**2,
-            "failed": (sim.result != 0) | ~jnp.all(jnp.isfinite(tracking)),
-        }
-        if trajectory:
-            out.update(ts=sim.ts, q=sim.q, q_ref=sim.q_ref)
-        return out
-
-    def _stability_metrics(self, gains, spectrum: bool = True, bound: bool = True) -> dict:
-        """Spectral abscissa (``spectrum``) and Theorem 1 (``bound``) of the linearised loop."""
-        lin = linearize(self.loop(gains))
-        out = {}
-        if spectrum:
-            sigma = spectral_abscissa(lin.A0, lin.A1, self.tau, N=self.N)
-            out.update(abscissa=sigma, stable=sigma < 0)
-        if bound:
-            th = theorem1(lin.A0, lin.A1, self.tau, self.alpha, self.beta, t_final=self.t_final)
-            out.update(
-                theorem1_lambda_max=th.lambda_max,
-                theorem1_margin=th.margin,
-                theorem1_horizon=th.horizon,
-            )
-        return out
-
-    def fts(self, gains, n_times: int = 51):
-        """Exact FTS (:func:`jaxdelay.stability.fts`) of the linearised loop on [0, fts_target]."""
-        lin = linearize(self.loop(gains))
-        R = state_weight(self.scale, FTS_BANDWIDTH)
-        return fts(
-            lin.A0,
-            lin.A1,
-            self.tau,
-            self.alpha,
-            self.beta,
-            weight=R,
-            t_max=self.fts_target,
-            n_times=n_times,
-            N=self.N,
-        )
-
-    def metrics(self, gains, dt: float | None = None, trajectory: bool = False) -> dict:
-        """Every metric of a gain set (traceable; vmap over gains or over :meth:`with_delay`).
-
-        Returns a dict: ``tracking``, ``effort``, ``voltage`` ``(n,)`` per joint (the terms of
-        the table in the module docstring before the mean over joints); ``failed`` (the
-        simulation did not finish or its error is not finite); ``abscissa`` [1/s], ``stable``;
-        ``theorem1_lambda_max`` [1/s], ``theorem1_margin``, ``theorem1_horizon`` [s] (Theorem 1
-        on the linearised loop). With ``trajectory``: also ``ts``, ``q``, ``q_ref``.
-        """
-        return {**self._tracking_metrics(gains, dt, trajectory), **self._stability_metrics(gains)}
-
-    def terms(self, gains) -> dict:
-        """The loss terms with nonzero weight, each a scalar (see the module docstring)."""
-        out = {}
-        if any(self.weight(t) for t in ("tracking", "effort", "voltage")):
-            m = self._tracking_metrics(gains)
-            for t in ("tracking", "effort", "voltage"):
-                if self.weight(t):
-                    out[t] = jnp.mean(m[t])
-        spectrum, bound = bool(self.weight("abscissa")), bool(self.weight("theorem1"))
-        if spectrum or bound:
-            m = self._stability_metrics(gains, spectrum, bound)
-            if spectrum:
-                out["abscissa"] = jnp.maximum(m["abscissa"] + self.abscissa_target, 0.0)
-            if bound:
-                out["theorem1"] = jnp.maximum(-m["theorem1_margin"], 0.0)
-        if self.weight("fts"):
-            r = self.fts(gains)
-            out["fts"] = fts_hinge(r.growth, r.ts, self.alpha, self.beta, self.fts_target)
-        return out
-
-    def loss(self, gains) -> Array:
-        """``sum_k weight_k * term_k``: the differentiable design objective."""
-        return sum(self.weight(t) * v for t, v in self.terms(gains).items())
-
-    def __call__(self, gains) -> Array:
-        return self.loss(gains)
 
 
 def _check_gain_keys(gains) -> None:
@@ -224,6 +79,92 @@ def _check_gain_keys(gains) -> None:
             "gains must be a dict with keys 'Kp' and 'Kv' (each (n,) or a number); missing "
             f"{missing} (got {type(gains).__name__} with keys {keys})"
         )
+
+
+def _pd(gains) -> DelayedPD:
+    _check_gain_keys(gains)
+    return DelayedPD(gains["Kp"], gains["Kv"])
+
+
+class PDDesign(eqx.Module):
+    """Deprecated, use :class:`~jaxdelay.design.DesignProblem` with a
+    :class:`~jaxdelay.control.DelayedPD`: the same problem with gains as ``{"Kp", "Kv"}`` dicts
+    and metrics as a dict. Build it with :func:`pd_design`.
+
+    Attributes:
+        problem: the typed problem; its ``terms`` are the six terms of :data:`LOSS_TERMS`, in
+            that order (weight 0 where the design does not use a term).
+    """
+
+    problem: DesignProblem
+
+    # the problem's settings under their old names
+    plant = property(lambda self: self.problem.plant)
+    reference = property(lambda self: self.problem.reference)
+    tau = property(lambda self: self.problem.tau)
+    x0 = property(lambda self: self.problem.x0)
+    t1 = property(lambda self: self.problem.t1)
+    dt = property(lambda self: self.problem.dt)
+    N = property(lambda self: self.problem.N)
+    max_delay = property(lambda self: self.problem.max_delay)
+    n = property(lambda self: self.problem.n)
+    scale = property(lambda self: self._term("tracking").scale)
+    u_scale = property(lambda self: self._term("effort").u_scale)
+    u_max = property(lambda self: self._term("voltage").u_max)
+    abscissa_target = property(lambda self: self._term("abscissa").target)
+    alpha = property(lambda self: self._term("theorem1").alpha)
+    beta = property(lambda self: self._term("theorem1").beta)
+    t_final = property(lambda self: self._term("theorem1").t_final)
+    fts_target = property(lambda self: self._term("fts").horizon)
+
+    def _term(self, name: str):
+        return self.problem.terms[LOSS_TERMS.index(name)]
+
+    @property
+    def weights(self) -> tuple:
+        """``((name, weight), ...)`` of the terms with weight > 0, sorted by name."""
+        return tuple(
+            sorted((k, t.weight) for k, t in zip(LOSS_TERMS, self.problem.terms) if t.weight)
+        )
+
+    def weight(self, term: str) -> float:
+        return self._term(term).weight if term in LOSS_TERMS else 0.0
+
+    def with_delay(self, tau) -> PDDesign:
+        """The same problem at delay ``tau`` (traceable; must stay <= ``max_delay``)."""
+        return PDDesign(self.problem.with_delay(tau))
+
+    def loop(self, gains):
+        return self.problem.loop(_pd(gains))
+
+    def simulate(self, gains, dt: float | None = None):
+        """The delayed closed loop with these gains (``dt`` overrides the design's step)."""
+        return self.problem.simulate(_pd(gains), dt)
+
+    def fts(self, gains, n_times: int = 51):
+        """Exact FTS (:func:`jaxdelay.stability.fts`) of the linearised loop on [0, fts_target]."""
+        term = dataclasses.replace(self._term("fts"), n_times=n_times)
+        return term.result(self.problem.linearize(_pd(gains)), self.problem.tau)
+
+    def metrics(self, gains, dt: float | None = None, trajectory: bool = False) -> dict:
+        """Deprecated, use :meth:`DesignProblem.metrics` (a typed
+        :class:`~jaxdelay.design.DesignMetrics`); this is its ``to_dict()``: ``tracking``,
+        ``effort``, ``voltage`` ``(n,)``; ``failed``; ``abscissa`` [1/s], ``stable``;
+        ``theorem1_lambda_max`` [1/s], ``theorem1_margin``, ``theorem1_horizon`` [s]; with
+        ``trajectory`` also ``ts``, ``q``, ``q_ref``."""
+        return self.problem.metrics(_pd(gains), dt, trajectory).to_dict()
+
+    def terms(self, gains) -> dict:
+        """``{name: value}`` of the loss terms with nonzero weight."""
+        values = self.problem.term_values(_pd(gains))
+        return {k: v for k, v in zip(LOSS_TERMS, values, strict=True) if v is not None}
+
+    def loss(self, gains):
+        """``sum_k weight_k * term_k``: the differentiable design objective."""
+        return self.problem.loss(_pd(gains))
+
+    def __call__(self, gains):
+        return self.loss(gains)
 
 
 def pd_design(
@@ -246,7 +187,8 @@ def pd_design(
     max_delay: float | None = None,
     fts_target: float = 1.0,
 ) -> PDDesign:
-    """Build and check a :class:`PDDesign`.
+    """Deprecated, use :class:`~jaxdelay.design.DesignProblem` with typed terms. Build and check
+    a :class:`PDDesign`.
 
     Args:
         plant, reference: the loop's parts.  tau: delay [s] >= 0.  t1 > 0, dt > 0: horizon, step.
@@ -260,13 +202,8 @@ def pd_design(
     """
     if not isinstance(plant, Plant):
         raise ValueError(f"plant must be a jaxdelay.Plant; got {type(plant).__name__}")
-    if not isinstance(reference, AbstractReference):
-        raise ValueError(f"reference must be a jaxdelay reference; got {type(reference).__name__}")
     n = plant.n
-    tau = float(check_delay(tau))
-    t1, dt = float(check_positive(t1, "t1")), float(check_positive(dt, "dt"))
-    if dt > t1:
-        raise ValueError(f"dt must be <= t1; got dt = {dt}, t1 = {t1}")
+    check_delay(tau)
     try:
         scale = np.broadcast_to(np.asarray(scale, float), (n,)).copy()
     except (TypeError, ValueError):
@@ -280,54 +217,33 @@ def pd_design(
     unknown = set(weights) - set(LOSS_TERMS)
     if unknown:
         raise ValueError(f"unknown loss terms {sorted(unknown)}; allowed: {list(LOSS_TERMS)}")
-    for k, w in weights.items():
-        if isinstance(w, bool) or not isinstance(w, int | float | np.number | np.ndarray):
-            raise ValueError(f"weights[{k!r}] must be a finite number >= 0; got {w!r}")
-        if np.ndim(w) != 0 or not (np.isfinite(float(w)) and float(w) >= 0):
-            raise ValueError(f"weights[{k!r}] must be a finite number >= 0; got {w!r}")
-    if not any(float(w) > 0 for w in weights.values()):
+    w = {k: check_weight(weights.get(k, 0.0), f"weights[{k!r}]") for k in LOSS_TERMS}
+    if not any(v > 0 for v in w.values()):
         raise ValueError(f"at least one weight must be > 0; got {weights}")
-    check_delay(t_final, "t_final")
-    check_delay(abscissa_target, "abscissa_target")
-    if isinstance(N, bool) or not isinstance(N, int | np.integer) or N < 4:
-        raise ValueError(f"N must be an integer >= 4; got {N!r}")
-    max_delay = tau if max_delay is None else float(max_delay)
-    if not (np.isfinite(max_delay) and max_delay >= tau):
-        raise ValueError(f"max_delay must be finite and >= tau = {tau}; got {max_delay!r}")
-    if x0 is None:
-        x0 = join_state(reference(0.0).q, jnp.zeros(n))
-    x0 = jnp.asarray(x0, float)
-    if x0.shape != (2 * n,):
-        raise ValueError(f"x0 must have shape ({2 * n},); got {x0.shape}")
+    terms = (
+        Tracking(scale, w["tracking"]),
+        Effort(u_scale, w["effort"]),
+        VoltageExcess(u_max, w["voltage"]),
+        AbscissaHinge(abscissa_target, w["abscissa"], N),
+        Theorem1Margin(alpha, beta, t_final, w["theorem1"]),
+        FTSMargin(
+            alpha, beta, fts_target, state_weight(jnp.asarray(scale), FTS_BANDWIDTH), w["fts"], N
+        ),
+    )
     return PDDesign(
-        plant=plant,
-        reference=reference,
-        scale=jnp.asarray(scale),
-        tau=jnp.asarray(tau),
-        x0=x0,
-        u_scale=check_positive(u_scale, "u_scale"),
-        u_max=check_positive(u_max, "u_max"),
-        alpha=check_positive(alpha, "alpha"),
-        beta=check_positive(beta, "beta"),
-        t_final=jnp.asarray(float(t_final)),
-        abscissa_target=jnp.asarray(float(abscissa_target)),
-        t1=t1,
-        dt=dt,
-        weights=tuple(sorted((k, float(w)) for k, w in weights.items() if float(w) > 0)),
-        N=int(N),
-        max_delay=max_delay,
-        fts_target=float(check_positive(fts_target, "fts_target")),
+        DesignProblem(plant, reference, tau, t1, dt, terms, x0=x0, N=N, max_delay=max_delay)
     )
 
 
 def with_max_delay(design: PDDesign, max_delay: float) -> PDDesign:
-    """The same design with a longer history buffer (for sweeps over larger delays)."""
-    return dataclasses.replace(design, max_delay=max(float(max_delay), design.max_delay))
+    """Deprecated, use :meth:`DesignProblem.with_max_delay`: the same design with a longer
+    history buffer (for sweeps over larger delays)."""
+    return PDDesign(design.problem.with_max_delay(max_delay))
 
 
 def formula_gains(plant: Plant, q0, omega0: float) -> dict:
     """Eq. (19) gains at ``q0``: Kp of eq. (19), Kv of critical damping clipped at 0
-    (:func:`jaxdelay.control.eq19_gains` with H_ii at ``q0``)."""
+    (:func:`jaxdelay.control.eq19_gains` with H_ii at ``q0``), as ``{"Kp", "Kv"}``."""
     Kp, Kv = eq19_gains(
         jnp.diag(plant.chain.inertia_matrix(jnp.asarray(q0, float))), plant.motors, omega0
     )
@@ -342,24 +258,19 @@ def gain_arrays(gains, n: int) -> dict:
     return {k: jnp.broadcast_to(jnp.asarray(gains[k], float), (n,)) for k in ("Kp", "Kv")}
 
 
-#: how :func:`learn_pd_gains` parametrises the gains (both keep them positive through logs)
-PARAMETRIZATIONS = ("derivative-time", "gains")
-
-
 def to_design_variables(gains, parametrization: str = "derivative-time") -> dict:
-    """``{"Kp", "Kv"}`` -> the optimised variables: ``{"Kp", "Td"}`` with ``Td = Kv / Kp`` [s]
-    (``"derivative-time"``), or the gains themselves (``"gains"``)."""
+    """Deprecated, use :meth:`DerivativeTime.to_variables`. ``{"Kp", "Kv"}`` -> ``{"Kp", "Td"}``
+    with ``Td = Kv / Kp`` [s] (``"derivative-time"``), or the gains themselves (``"gains"``)."""
+    parametrization_from_name(parametrization)  # unknown names are errors
     if parametrization == "gains":
-        return dict(gains)
-    if parametrization == "derivative-time":
-        return {"Kp": gains["Kp"], "Td": gains["Kv"] / gains["Kp"]}
-    raise ValueError(
-        f"parametrization must be one of {list(PARAMETRIZATIONS)}; got {parametrization!r}"
-    )
+        return {"Kp": gains["Kp"], "Kv": gains["Kv"]}
+    return {"Kp": gains["Kp"], "Td": gains["Kv"] / gains["Kp"]}
 
 
 def from_design_variables(p, parametrization: str = "derivative-time") -> dict:
-    """Inverse of :func:`to_design_variables`."""
+    """Deprecated, use :meth:`DerivativeTime.from_variables`. Inverse of
+    :func:`to_design_variables`."""
+    parametrization_from_name(parametrization)
     if parametrization == "gains":
         return {"Kp": p["Kp"], "Kv": p["Kv"]}
     return {"Kp": p["Kp"], "Kv": p["Kp"] * p["Td"]}
@@ -368,18 +279,18 @@ def from_design_variables(p, parametrization: str = "derivative-time") -> dict:
 def learn_pd_gains(
     design: PDDesign, initial: dict, parametrization: str = "derivative-time", **minimize_kwargs
 ) -> OptimizeResult:
-    """Minimise ``design.loss`` from ``initial`` gains with :func:`jaxdelay.optimize.minimize`.
+    """Deprecated, use :func:`~jaxdelay.design.learn` with a
+    :class:`~jaxdelay.control.DelayedPD` and a parametrisation object. Minimise ``design.loss``
+    from ``initial`` gains with :func:`jaxdelay.optimize.minimize`.
 
     ``parametrization="derivative-time"`` (default) optimises ``log Kp`` and ``log Td``,
     ``Td = Kv / Kp``; ``"gains"`` optimises ``log Kp`` and ``log Kv``. On the paper's robot the
     second is trapped: while Kp climbs from the eq. (19) value (1e-2 N_v C_E) the loss prefers a
     small Kv, log Kv falls, and adam stops on the plateau Kv -> 0 (loss 0.053 at tau = 0.2 s)
     before the better optimum Kv ~ 0.5 N_v C_E (loss 0.035) is reached; with Td the velocity
-    gain grows with Kp and the run reaches the latter. ``result.params`` are always
-    ``{"Kp", "Kv"}``.
+    gain grows with Kp and the run reaches the latter. ``result.params`` are ``{"Kp", "Kv"}``.
     """
-    start = to_design_variables(gain_arrays(initial, design.n), parametrization)
-    res = minimize(
-        lambda p: design.loss(from_design_variables(p, parametrization)), start, **minimize_kwargs
-    )
-    return eqx.tree_at(lambda r: r.params, res, from_design_variables(res.params, parametrization))
+    param = parametrization_from_name(parametrization)
+    g = gain_arrays(initial, design.n)
+    res = learn(design.problem, DelayedPD(g["Kp"], g["Kv"]), param, **minimize_kwargs)
+    return eqx.tree_at(lambda r: r.params, res, {"Kp": res.params.Kp, "Kv": res.params.Kv})

@@ -16,7 +16,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
-from jaxdelay.design import (
+from jaxdelay.design.pd import (
     PDDesign,
     from_design_variables,
     gain_arrays,

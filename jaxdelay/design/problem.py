@@ -1,0 +1,246 @@
+"""A design problem over any controller: the loop, the simulation settings and the loss terms.
+
+A :class:`DesignProblem` fixes everything but the controller: the plant, a reference, the delay,
+the simulation horizon and step, and a tuple of loss terms (:mod:`jaxdelay.design.terms`). Its
+:meth:`~DesignProblem.loss` of a controller is ``sum_k term_k.weight * term_k(...)``, a
+differentiable scalar of the controller's pytree leaves (``jax.grad(problem.loss)(controller)``
+gives a controller-shaped gradient); terms of weight 0 are not computed.
+:meth:`~DesignProblem.metrics` reports every term of the problem (weight 0 included) as a
+:class:`~jaxdelay.design.DesignMetrics`.
+
+The simulation terms read :func:`jaxdelay.simulate` at fixed steps ``dt`` with ``method``
+(default ``"ros2-frozen"``: the loop's Jacobian frozen at the initial state, so a gradient costs
+a few forward runs). The linearisation terms read :func:`jaxdelay.linearize` at the loop's
+equilibrium with the reference held at q_r(0) (eqs. 12-13; Newton on F(y*, y*) = 0, whose
+gradient reaches the gains by the implicit-function theorem: under gravity y* moves with Kp).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import equinox as eqx
+import jax.numpy as jnp
+import numpy as np
+from jax import Array
+
+from jaxdelay.closed_loop import ClosedLoop, Simulation, simulate
+from jaxdelay.control.base import AbstractController
+from jaxdelay.design.metrics import DesignMetrics
+from jaxdelay.design.terms import (
+    AbstractLinearizationTerm,
+    AbstractSimulationTerm,
+    AbstractTerm,
+    Effort,
+    FTSMargin,
+    Theorem1Margin,
+    Tracking,
+    VoltageExcess,
+    check_degree,
+)
+from jaxdelay.linearization import Linearization, linearize
+from jaxdelay.model.plant import Plant, join_state
+from jaxdelay.reference.base import AbstractReference
+from jaxdelay.stability import spectral_abscissa
+from jaxdelay.stability.validate import check_delay, check_positive
+
+__all__ = ["FIXED_STEP_METHODS", "DesignProblem"]
+
+#: the fixed-step methods a design problem simulates with (see :func:`jaxdelay.simulate`)
+FIXED_STEP_METHODS = ("ros2-frozen", "ros2", "rk4")
+
+
+def _first(terms, kind):
+    return next((t for t in terms if isinstance(t, kind)), None)
+
+
+class DesignProblem(eqx.Module):
+    """The loss and metrics of any controller on one delayed loop.
+
+    Args:
+        plant, reference: the loop's plant and reference.
+        tau: delay [s] >= 0 (a leaf: vmap over :meth:`with_delay`).
+        t1: horizon [s] > 0.  dt: fixed step [s], 0 < dt <= t1.
+        terms: a tuple of loss terms (:mod:`jaxdelay.design.terms`), at least one of weight > 0.
+        x0: ``(2n,)`` initial (and history) plant state; default at rest on the reference at 0.
+        N: Chebyshev degree (>= 4) of the abscissa that :meth:`metrics` reports.
+        max_delay: static bound [s] >= tau on the delays the problem is evaluated at (the history
+            buffer's length); default ``tau``.
+        method: one of :data:`FIXED_STEP_METHODS`.
+    """
+
+    plant: Plant
+    reference: AbstractReference
+    tau: Array
+    x0: Array
+    terms: tuple
+    t1: float = eqx.field(static=True)
+    dt: float = eqx.field(static=True)
+    N: int = eqx.field(static=True)
+    max_delay: float = eqx.field(static=True)
+    method: str = eqx.field(static=True)
+
+    def __init__(
+        self,
+        plant: Plant,
+        reference: AbstractReference,
+        tau,
+        t1: float,
+        dt: float,
+        terms,
+        *,
+        x0=None,
+        N: int = 24,
+        max_delay: float | None = None,
+        method: str = "ros2-frozen",
+    ):
+        if not isinstance(plant, Plant):
+            raise ValueError(f"plant must be a jaxdelay.Plant; got {type(plant).__name__}")
+        if not isinstance(reference, AbstractReference):
+            raise ValueError(
+                f"reference must be a jaxdelay reference; got {type(reference).__name__}"
+            )
+        n = plant.n
+        tau_value = float(check_delay(tau))
+        t1, dt = float(check_positive(t1, "t1")), float(check_positive(dt, "dt"))
+        if dt > t1:
+            raise ValueError(f"dt must be <= t1; got dt = {dt}, t1 = {t1}")
+        terms = tuple(terms) if isinstance(terms, tuple | list) else (terms,)
+        bad = [type(t).__name__ for t in terms if not isinstance(t, AbstractTerm)]
+        if not terms or bad:
+            raise ValueError(
+                "terms must be a non-empty tuple of loss terms (jaxdelay.design.Tracking, ...); "
+                f"got {bad or 'none'}"
+            )
+        if not any(t.weight > 0 for t in terms):
+            raise ValueError(
+                f"at least one term weight must be > 0; got {[t.weight for t in terms]}"
+            )
+        for t in terms:
+            if isinstance(t, Tracking) and t.scale.shape not in ((), (1,), (n,)):
+                raise ValueError(
+                    f"Tracking.scale must be a number or shape ({n},) for {n} joints; got "
+                    f"{t.scale.shape}"
+                )
+        max_delay = tau_value if max_delay is None else float(max_delay)
+        if not (np.isfinite(max_delay) and max_delay >= tau_value):
+            raise ValueError(
+                f"max_delay must be finite and >= tau = {tau_value}; got {max_delay!r}"
+            )
+        if method not in FIXED_STEP_METHODS:
+            raise ValueError(f"method must be one of {list(FIXED_STEP_METHODS)}; got {method!r}")
+        if x0 is None:
+            x0 = join_state(reference(0.0).q, jnp.zeros(n))
+        x0 = jnp.asarray(x0, float)
+        if x0.shape != (2 * n,):
+            raise ValueError(f"x0 must have shape ({2 * n},); got {x0.shape}")
+        self.plant, self.reference = plant, reference
+        self.tau = jnp.asarray(tau, float)
+        self.x0, self.terms = x0, terms
+        self.t1, self.dt, self.N = t1, dt, check_degree(N)
+        self.max_delay, self.method = max_delay, method
+
+    @property
+    def n(self) -> int:
+        return self.plant.n
+
+    def with_delay(self, tau) -> DesignProblem:
+        """The same problem at delay ``tau`` (traceable; must stay <= ``max_delay``)."""
+        return eqx.tree_at(lambda p: p.tau, self, jnp.asarray(tau, float))
+
+    def with_max_delay(self, max_delay: float) -> DesignProblem:
+        """The same problem with a history buffer for delays up to ``max_delay`` [s]."""
+        return dataclasses.replace(self, max_delay=max(float(max_delay), self.max_delay))
+
+    def loop(self, controller: AbstractController) -> ClosedLoop:
+        return ClosedLoop(self.plant, controller, self.reference)
+
+    def simulate(self, controller: AbstractController, dt: float | None = None) -> Simulation:
+        """The delayed closed loop with ``controller`` (``dt`` overrides the problem's step)."""
+        return simulate(
+            self.plant,
+            controller,
+            self.reference,
+            self.tau,
+            self.t1,
+            self.dt if dt is None else dt,
+            x0=self.x0,
+            method=self.method,
+            max_delay=self.max_delay,
+        )
+
+    def linearize(self, controller: AbstractController) -> Linearization:
+        """The loop linearised at its equilibrium, reference held at q_r(0) (eqs. 12-13)."""
+        return linearize(self.loop(controller))
+
+    def term_values(self, controller: AbstractController) -> tuple:
+        """Each term's value (a scalar), in the order of :attr:`terms`; ``None`` for weight 0."""
+        active = [t.weight > 0 for t in self.terms]
+        sim = lin = None
+        if any(a and isinstance(t, AbstractSimulationTerm) for a, t in zip(active, self.terms)):
+            sim = self.simulate(controller)
+        if any(a and isinstance(t, AbstractLinearizationTerm) for a, t in zip(active, self.terms)):
+            lin = self.linearize(controller)
+        out = []
+        for a, t in zip(active, self.terms, strict=True):
+            if not a:
+                out.append(None)
+            elif isinstance(t, AbstractSimulationTerm):
+                out.append(t(sim))
+            elif isinstance(t, AbstractLinearizationTerm):
+                out.append(t(lin, self.tau))
+            else:
+                raise ValueError(
+                    f"{type(t).__name__} is neither a simulation nor a linearisation term"
+                )
+        return tuple(out)
+
+    def loss(self, controller: AbstractController) -> Array:
+        """``sum_k weight_k * term_k``: the differentiable design objective."""
+        values = self.term_values(controller)
+        return sum(t.weight * v for t, v in zip(self.terms, values, strict=True) if v is not None)
+
+    def __call__(self, controller: AbstractController) -> Array:
+        return self.loss(controller)
+
+    def metrics(
+        self, controller: AbstractController, dt: float | None = None, trajectory: bool = False
+    ) -> DesignMetrics:
+        """Every metric of ``controller`` (traceable; vmap over controllers or delays).
+
+        The simulation terms of the problem per joint (any weight), ``failed``, the abscissa at
+        Chebyshev degree :attr:`N` and, with a :class:`~jaxdelay.design.Theorem1Margin` term,
+        Theorem 1 on the linearised loop; see :class:`~jaxdelay.design.DesignMetrics`. The exact
+        FTS growth is not included (it costs a matrix exponential per time): :meth:`fts`.
+        """
+        sim = self.simulate(controller, dt)
+        per_joint = {}
+        for name, kind in (("tracking", Tracking), ("effort", Effort), ("voltage", VoltageExcess)):
+            term = _first(self.terms, kind)
+            per_joint[name] = None if term is None else term.per_joint(sim)
+        checked = sim.q if per_joint["tracking"] is None else per_joint["tracking"]
+        finite = jnp.all(jnp.isfinite(checked))
+        lin = self.linearize(controller)
+        sigma = spectral_abscissa(lin.A0, lin.A1, self.tau, N=self.N)
+        th = _first(self.terms, Theorem1Margin)
+        th = None if th is None else th.result(lin, self.tau)
+        return DesignMetrics(
+            failed=(sim.result != 0) | ~finite,
+            abscissa=sigma,
+            stable=sigma < 0,
+            **per_joint,
+            theorem1_lambda_max=None if th is None else th.lambda_max,
+            theorem1_margin=None if th is None else th.margin,
+            theorem1_horizon=None if th is None else th.horizon,
+            ts=sim.ts if trajectory else None,
+            q=sim.q if trajectory else None,
+            q_ref=sim.q_ref if trajectory else None,
+        )
+
+    def fts(self, controller: AbstractController):
+        """Exact FTS (:func:`jaxdelay.stability.fts`) of the linearised loop with the settings of
+        the problem's :class:`~jaxdelay.design.FTSMargin` term (an error without one)."""
+        term = _first(self.terms, FTSMargin)
+        if term is None:
+            raise ValueError("the problem has no FTSMargin term; add one (weight 0 to only report)")
+        return term.result(self.linearize(controller), self.tau)

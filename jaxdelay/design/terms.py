@@ -1,0 +1,292 @@
+r"""Loss terms of a design problem: one equinox Module per term, each with its weight.
+
+A :class:`~jaxdelay.design.DesignProblem` minimises
+
+.. math:: L(\text{controller}) = \sum_k w_k\, \ell_k(\text{controller}),
+
+one term :math:`\ell_k` per Module below. A term owns its weight ``w_k`` (a static number >= 0;
+a term of weight 0 is reported by :meth:`DesignProblem.metrics` but never computed for the
+loss) and its own parameters. Two kinds, by what they read:
+
+* **simulation terms** (:class:`AbstractSimulationTerm`) read the delayed closed loop's
+  :class:`jaxdelay.Simulation`; ``per_joint(sim)`` gives the ``(n,)`` values of
+  :mod:`jaxdelay.design.objectives` and ``term(sim)`` their mean over the joints:
+
+  ================================  =================================================  =====
+  :class:`Tracking` (``scale``)       (1/T) int ((q_ref,i - q_i) / scale_i)^2 dt          1
+  :class:`Effort` (``u_scale``)       (1/T) int (u_i / u_scale)^2 dt                      1
+  :class:`VoltageExcess` (``u_max``)  (1/T) int max(|u_i| - u_max, 0)^2 dt / u_max^2      1
+  ================================  =================================================  =====
+
+* **linearisation terms** (:class:`AbstractLinearizationTerm`) read the loop linearised at its
+  equilibrium (:class:`jaxdelay.Linearization`, eqs. 12-13) and the delay; ``term(lin, tau)``:
+
+  ==================================================  ==========================================
+  :class:`AbscissaHinge` (``target``, ``N``)          max(sigma + target, 0), sigma the spectral
+                                                      abscissa of system (21) [1/s]
+  :class:`Theorem1Margin` (``alpha, beta, t_final``)  max(-margin, 0), Theorem 1's margin of
+                                                      condition (23) at ``t_final``
+  :class:`FTSMargin` (``alpha, beta, horizon,``       max(ln max_{t <= horizon} G(t) -
+  ``state_weight, N, n_times``)                       ln(beta / alpha), 0), exact FTS
+  ==================================================  ==========================================
+
+Every constructor checks its input and names the parameter and the allowed range. Array
+parameters are pytree leaves (so a term can be vmapped over, e.g. ``scale``); the weight and the
+discretisation sizes are static.
+"""
+
+from __future__ import annotations
+
+import abc
+import dataclasses
+
+import equinox as eqx
+import jax.numpy as jnp
+import numpy as np
+from jax import Array
+
+from jaxdelay.closed_loop import Simulation
+from jaxdelay.design.objectives import control_effort, tracking_error, voltage_excess
+from jaxdelay.linearization import Linearization
+from jaxdelay.stability import fts, fts_hinge, spectral_abscissa, theorem1
+from jaxdelay.stability.validate import check_delay, check_positive
+
+__all__ = [
+    "AbscissaHinge",
+    "AbstractLinearizationTerm",
+    "AbstractSimulationTerm",
+    "AbstractTerm",
+    "Effort",
+    "FTSMargin",
+    "Theorem1Margin",
+    "Tracking",
+    "VoltageExcess",
+]
+
+
+def check_weight(weight, name: str = "weight") -> float:
+    """A term weight: a real number, finite and >= 0 (static: it decides what is computed)."""
+    if isinstance(weight, bool) or not isinstance(weight, int | float | np.number | np.ndarray):
+        raise ValueError(f"{name} must be a finite number >= 0; got {weight!r}")
+    if np.ndim(weight) != 0 or not (np.isfinite(float(weight)) and float(weight) >= 0):
+        raise ValueError(f"{name} must be a finite number >= 0; got {weight!r}")
+    return float(weight)
+
+
+def check_degree(N, name: str = "N") -> int:
+    """Chebyshev degree of the spectrum / FTS discretisation: an integer >= 4."""
+    if isinstance(N, bool) or not isinstance(N, int | np.integer) or N < 4:
+        raise ValueError(f"{name} must be an integer >= 4; got {N!r}")
+    return int(N)
+
+
+def _positive_vector(name: str, value) -> Array:
+    a = np.asarray(value, dtype=float) if not isinstance(value, str) else None
+    if a is None or a.ndim > 1 or a.size == 0 or not np.all(np.isfinite(a) & (a > 0)):
+        raise ValueError(
+            f"{name} must be a number or one value per joint, each finite and > 0; got {value!r}"
+        )
+    return jnp.asarray(a)
+
+
+class AbstractTerm(eqx.Module):
+    """One weighted loss term; subclass :class:`AbstractSimulationTerm` or
+    :class:`AbstractLinearizationTerm` to write your own."""
+
+    weight: eqx.AbstractVar[float]
+
+    def with_weight(self, weight) -> AbstractTerm:
+        """The same term with another weight (the weight is static, so not ``eqx.tree_at``)."""
+        return dataclasses.replace(self, weight=weight)
+
+
+class AbstractSimulationTerm(AbstractTerm):
+    """A term computed from the closed-loop simulation: ``term(sim)`` = mean of ``per_joint``."""
+
+    @abc.abstractmethod
+    def per_joint(self, sim: Simulation) -> Array:
+        """``(n,)`` per-joint values (what :class:`~jaxdelay.design.DesignMetrics` reports)."""
+
+    def __call__(self, sim: Simulation) -> Array:
+        return jnp.mean(self.per_joint(sim))
+
+
+class AbstractLinearizationTerm(AbstractTerm):
+    """A term computed from the loop linearised at its equilibrium: ``term(lin, tau)``."""
+
+    @abc.abstractmethod
+    def __call__(self, lin: Linearization, tau: Array) -> Array:
+        """The scalar term of the linear delay system (21) ``(lin.A0, lin.A1)`` at ``tau``."""
+
+
+class Tracking(AbstractSimulationTerm):
+    """Normalised tracking ISE ``(1/T) int ((q_ref - q) / scale)^2 dt`` (1 = an error as large as
+    the amplitude all the time).
+
+    Args:
+        scale: joint amplitudes [m or rad], a number or ``(n,)``, > 0.  weight: >= 0.
+    """
+
+    scale: Array
+    weight: float = eqx.field(static=True)
+
+    def __init__(self, scale, weight=1.0):
+        self.scale = _positive_vector("Tracking.scale", scale)
+        self.weight = check_weight(weight, "Tracking.weight")
+
+    def per_joint(self, sim):
+        return tracking_error(sim, self.scale)
+
+
+class Effort(AbstractSimulationTerm):
+    """Mean squared voltage ``(1/T) int (u / u_scale)^2 dt``.
+
+    Args:
+        u_scale: voltage scale [V] > 0.  weight: >= 0.
+    """
+
+    u_scale: Array
+    weight: float = eqx.field(static=True)
+
+    def __init__(self, u_scale=1.0, weight=1.0):
+        self.u_scale = check_positive(u_scale, "Effort.u_scale")
+        self.weight = check_weight(weight, "Effort.weight")
+
+    def per_joint(self, sim):
+        return control_effort(sim, self.u_scale)
+
+
+class VoltageExcess(AbstractSimulationTerm):
+    """Mean squared excess over the voltage limit, ``(1/T) int max(|u| - u_max, 0)^2 dt / u_max^2``.
+
+    Args:
+        u_max: voltage limit [V] > 0.  weight: >= 0.
+    """
+
+    u_max: Array
+    weight: float = eqx.field(static=True)
+
+    def __init__(self, u_max=24.0, weight=1.0):
+        self.u_max = check_positive(u_max, "VoltageExcess.u_max")
+        self.weight = check_weight(weight, "VoltageExcess.weight")
+
+    def per_joint(self, sim):
+        return voltage_excess(sim, self.u_max) / self.u_max**2
+
+
+class AbscissaHinge(AbstractLinearizationTerm):
+    """``max(sigma + target, 0)``: zero once the spectral abscissa sigma of system (21) is below
+    ``-target`` (exact stability with a decay rate of at least ``target``).
+
+    Args:
+        target: decay rate [1/s] >= 0.  N: Chebyshev degree of the spectrum (>= 4).  weight: >= 0.
+    """
+
+    target: Array
+    weight: float = eqx.field(static=True)
+    N: int = eqx.field(static=True)
+
+    def __init__(self, target=0.0, weight=1.0, N=24):
+        self.target = check_delay(target, "AbscissaHinge.target")
+        self.weight = check_weight(weight, "AbscissaHinge.weight")
+        self.N = check_degree(N, "AbscissaHinge.N")
+
+    def abscissa(self, lin: Linearization, tau) -> Array:
+        """sigma [1/s], by :func:`jaxdelay.stability.spectral_abscissa` (implicit gradients)."""
+        return spectral_abscissa(lin.A0, lin.A1, tau, N=self.N)
+
+    def __call__(self, lin, tau):
+        return jnp.maximum(self.abscissa(lin, tau) + self.target, 0.0)
+
+
+class Theorem1Margin(AbstractLinearizationTerm):
+    """``max(-margin, 0)`` with Theorem 1's margin of condition (23) at ``t_final``:
+    ``ln(beta / (alpha (1 + tau))) - lambda_max(Pi) t_final``
+    (see :func:`jaxdelay.stability.theorem1`).
+
+    Args:
+        alpha, beta: bounds on the squared norms of history and state, > 0.
+        t_final: the time [s] >= 0 at which the margin is taken.  weight: >= 0.
+    """
+
+    alpha: Array
+    beta: Array
+    t_final: Array
+    weight: float = eqx.field(static=True)
+
+    def __init__(self, alpha=1.0, beta=2.0, t_final=0.0, weight=1.0):
+        self.alpha = check_positive(alpha, "Theorem1Margin.alpha")
+        self.beta = check_positive(beta, "Theorem1Margin.beta")
+        self.t_final = check_delay(t_final, "Theorem1Margin.t_final")
+        self.weight = check_weight(weight, "Theorem1Margin.weight")
+
+    def result(self, lin: Linearization, tau):
+        """The full :class:`~jaxdelay.stability.Theorem1Result` of the linearised loop."""
+        return theorem1(lin.A0, lin.A1, tau, self.alpha, self.beta, t_final=self.t_final)
+
+    def __call__(self, lin, tau):
+        return jnp.maximum(-self.result(lin, tau).margin, 0.0)
+
+
+class FTSMargin(AbstractLinearizationTerm):
+    """Exact finite-time stability on ``[0, horizon]``: ``max(ln max_{t <= horizon} G(t) -
+    ln(beta / alpha), 0)`` with ``G`` the worst-case growth of :func:`jaxdelay.stability.fts`
+    in the M2 norm with state weight ``R``; zero iff the loop is finite-time stable on
+    ``[0, horizon]`` for ``||phi||^2 <= alpha``, ``|x|_R^2 < beta`` (on an ``n_times`` grid, at
+    Chebyshev degree ``N``; on stiff loops with delayed velocity feedback ``G_N`` is not
+    converged in ``N``: check ``2N``).
+
+    Args:
+        alpha, beta: > 0.  horizon: [s] > 0 (static).  state_weight: R of the state norm, a
+            positive diagonal ``(m,)`` (e.g. :func:`jaxdelay.stability.state_weight`), a
+            symmetric positive definite ``(m, m)``, or None for the identity.
+        N: Chebyshev degree >= 4.  n_times: grid points on [0, horizon] (>= 2).  weight: >= 0.
+    """
+
+    alpha: Array
+    beta: Array
+    state_weight: Array | None
+    horizon: float = eqx.field(static=True)
+    weight: float = eqx.field(static=True)
+    N: int = eqx.field(static=True)
+    n_times: int = eqx.field(static=True)
+
+    def __init__(
+        self, alpha=1.0, beta=2.0, horizon=1.0, state_weight=None, weight=1.0, N=24, n_times=51
+    ):
+        self.alpha = check_positive(alpha, "FTSMargin.alpha")
+        self.beta = check_positive(beta, "FTSMargin.beta")
+        self.horizon = float(check_positive(horizon, "FTSMargin.horizon"))
+        if state_weight is not None:
+            R = np.asarray(state_weight, dtype=float)
+            square = R.ndim == 2 and R.shape[0] == R.shape[1]
+            if not (R.ndim == 1 or square) or not np.all(np.isfinite(R)):
+                raise ValueError(
+                    "FTSMargin.state_weight must be None, a finite diagonal (m,) or an (m, m) "
+                    f"matrix; got shape {R.shape}"
+                )
+            state_weight = jnp.asarray(R)
+        self.state_weight = state_weight
+        self.weight = check_weight(weight, "FTSMargin.weight")
+        self.N = check_degree(N, "FTSMargin.N")
+        if isinstance(n_times, bool) or not isinstance(n_times, int | np.integer) or n_times < 2:
+            raise ValueError(f"FTSMargin.n_times must be an integer >= 2; got {n_times!r}")
+        self.n_times = int(n_times)
+
+    def result(self, lin: Linearization, tau):
+        """The full :class:`~jaxdelay.stability.FTSResult` on ``[0, horizon]``."""
+        return fts(
+            lin.A0,
+            lin.A1,
+            tau,
+            self.alpha,
+            self.beta,
+            weight=self.state_weight,
+            t_max=self.horizon,
+            n_times=self.n_times,
+            N=self.N,
+        )
+
+    def __call__(self, lin, tau):
+        r = self.result(lin, tau)
+        return fts_hinge(r.growth, r.ts, self.alpha, self.beta, self.horizon)
