@@ -1,14 +1,26 @@
-"""Vmapped, sharded sweeps of a :class:`jaxdelay.design.PDDesign` over delays and gains.
+"""Vmapped, sharded sweeps of a design problem over delays and gains, compiled once per bucket.
 
-Every sweep is one jitted ``jax.vmap`` over its batch axis. :func:`delay_sweep` and
-:func:`reoptimize_per_delay` also split that axis over all devices with :mod:`jax.sharding`: a
-1-D mesh ``("batch",)``, the batch padded to a multiple of the device count (the padding is
-dropped from the result), and ``jax.shard_map`` so that each device runs the vmapped function on
-its own slice with no communication at all. The same call uses one CPU, several GPUs, or --
-after ``jax.distributed.initialize()`` -- every device of several hosts.
+Every sweep is a module-level jitted function (``eqx.filter_jit``) of the problem, the
+controller and the batch, so a repeated call with the same problem and batch size reuses its
+compilation instead of tracing a new closure. The batch is padded (by repeating its last entry)
+to the next power of two, and to a multiple of the device count: sweeps of 5, 6, 7 and 8 delays
+share one compilation, and the padding is dropped from the result. The padding costs at most a
+factor two in work for a first call; a fresh compile of the paper loop costs more than a sweep of
+tens of delays, so the trade is worth it there.
+
+:func:`delay_sweep` and :func:`reoptimize_per_delay` also split the batch over all devices with
+:mod:`jax.sharding`: a 1-D mesh ``("batch",)`` and ``jax.shard_map``, so that each device runs
+the vmapped function on its own slice with no communication at all. The same call uses one CPU,
+several GPUs, or -- after ``jax.distributed.initialize()`` -- every device of several hosts.
+
+Each function takes a :class:`~jaxdelay.design.DesignProblem` and a controller (typed API), or,
+deprecated, a :class:`~jaxdelay.design.PDDesign` and ``{"Kp", "Kv"}`` gains (the old results:
+dicts of metrics, gains as dicts).
 """
 
 from __future__ import annotations
+
+import collections
 
 import equinox as eqx
 import jax
@@ -16,22 +28,27 @@ import jax.numpy as jnp
 import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
-from jaxdelay.design.pd import (
-    PDDesign,
-    from_design_variables,
-    gain_arrays,
-    to_design_variables,
-    with_max_delay,
+from jaxdelay.control.base import AbstractController
+from jaxdelay.control.pd import DelayedPD
+from jaxdelay.design.learning import learn_scan
+from jaxdelay.design.metrics import DesignMetrics
+from jaxdelay.design.parametrization import (
+    AbstractParametrization,
+    DerivativeTime,
+    parametrization_from_name,
 )
-from jaxdelay.linearization import linearize
-from jaxdelay.optimize import ScanResult, minimize_scan
-from jaxdelay.stability import critical_delay
-from jaxdelay.stability.charts import GainChart, gain_chart
-from jaxdelay.stability.validate import check_grid
+from jaxdelay.design.pd import PDDesign, gain_arrays
+from jaxdelay.design.problem import DesignProblem
+from jaxdelay.optimize import ScanResult
+from jaxdelay.stability import critical_delay, spectral_abscissa
+from jaxdelay.stability.charts import GainChart
+from jaxdelay.stability.validate import check_delay, check_grid
 
 __all__ = [
+    "DelaySweep",
     "batch_sharding",
     "batched",
+    "bucket_size",
     "critical_delays",
     "delay_sweep",
     "gain_map",
@@ -40,6 +57,17 @@ __all__ = [
     "to_host",
 ]
 
+#: how often each sweep function was traced (compiled) in this process; for tests and benchmarks
+trace_counts: collections.Counter = collections.Counter()
+
+
+def bucket_size(size: int, multiple: int = 1) -> int:
+    """The padded batch length: the next power of two >= ``size``, rounded up to ``multiple``."""
+    if size < 1:
+        raise ValueError(f"size must be >= 1; got {size}")
+    b = 1 << (int(size) - 1).bit_length()
+    return -(-b // multiple) * multiple
+
 
 def batch_sharding(devices=None) -> NamedSharding:
     """Sharding of a leading batch axis over ``devices`` (default: all, ``jax.devices()``)."""
@@ -47,18 +75,22 @@ def batch_sharding(devices=None) -> NamedSharding:
     return NamedSharding(Mesh(np.asarray(devices), ("batch",)), PartitionSpec("batch"))
 
 
-def shard_batch(x, sharding: NamedSharding | None):
-    """Pad the leading axis of ``x`` to a multiple of the device count (repeating the last entry)
-    and place it with ``sharding``; ``(placed, original length)``. ``sharding=None``: no-op."""
-    x = jnp.asarray(x)
-    size = x.shape[0]
-    if sharding is None:
-        return x, size
-    d = sharding.mesh.devices.size
-    pad = (-size) % d
-    if pad:
-        x = jnp.concatenate([x, jnp.repeat(x[-1:], pad, axis=0)])
-    return jax.device_put(x, sharding), size
+def shard_batch(x, sharding: NamedSharding | None, bucket: bool = True):
+    """Pad the leading axis of ``x`` (repeating the last entry) to :func:`bucket_size` (``bucket``)
+    or else to a multiple of the device count, and place it with ``sharding``;
+    ``(placed, original length)``. ``x`` may be a pytree with a common leading axis."""
+    size = jax.tree.leaves(x)[0].shape[0]
+    d = 1 if sharding is None else sharding.mesh.devices.size
+    target = bucket_size(size, d) if bucket else -(-size // d) * d
+    pad = target - size
+
+    def one(a):
+        a = jnp.asarray(a)
+        if pad:
+            a = jnp.concatenate([a, jnp.repeat(a[-1:], pad, axis=0)])
+        return a if sharding is None else jax.device_put(a, sharding)
+
+    return jax.tree.map(one, x), size
 
 
 def to_host(tree, size: int):
@@ -85,108 +117,192 @@ def batched(fn, sharding: NamedSharding | None):
     return jax.shard_map(mapped, mesh=sharding.mesh, in_specs=spec, out_specs=spec, check_vma=False)
 
 
+def _typed(problem, controller):
+    """``(DesignProblem, controller, legacy?)`` from the typed or the deprecated dict API."""
+    if isinstance(problem, PDDesign):
+        g = gain_arrays(controller, problem.n)
+        return problem.problem, DelayedPD(g["Kp"], g["Kv"]), True
+    if not isinstance(problem, DesignProblem):
+        raise ValueError(
+            f"problem must be a DesignProblem (or a deprecated PDDesign); got "
+            f"{type(problem).__name__}"
+        )
+    if not isinstance(controller, AbstractController):
+        raise ValueError(f"controller must be a controller; got {type(controller).__name__}")
+    return problem, controller, False
+
+
+class DelaySweep(eqx.Module):
+    """Result of :func:`delay_sweep`: ``tau`` ``(T,)`` and every metric at every delay
+    (``metrics`` a :class:`~jaxdelay.design.DesignMetrics` with a leading axis ``T``; numpy)."""
+
+    tau: np.ndarray
+    metrics: DesignMetrics
+
+
 @eqx.filter_jit
-def _delay_metrics(design: PDDesign, gains, taus, dt, sharding):
-    return batched(lambda tau: design.with_delay(tau).metrics(gains, dt), sharding)(taus)
+def _delay_metrics(problem, controller, taus, dt, sharding):
+    trace_counts["delay_sweep"] += 1
+    return batched(lambda tau: problem.with_delay(tau).metrics(controller, dt), sharding)(taus)
 
 
-def delay_sweep(design: PDDesign, gains, taus, *, dt=None, shard: bool = True) -> dict:
-    """Every metric of :meth:`PDDesign.metrics` at every delay, in one jitted, vmapped call.
+def delay_sweep(problem, controller, taus, *, dt=None, shard: bool = True):
+    """Every metric of :meth:`DesignProblem.metrics` at every delay, in one jitted, vmapped call.
 
     Args:
-        design: the problem (its own ``tau`` is ignored; the history buffer is sized for
-            ``max(taus)``).  gains: ``{"Kp": (n,), "Kv": (n,)}``.
-        taus: ``(T,)`` delays [s] >= 0.  dt: simulation step (default the design's).
+        problem: the problem (its own ``tau`` is ignored; the history buffer is sized for
+            ``max(taus)``).  controller: the controller (deprecated: a PDDesign and gains).
+        taus: ``(T,)`` delays [s] >= 0.  dt: simulation step (default the problem's).
         shard: split the delays over all devices (:func:`batch_sharding`).
 
     Returns:
-        ``{"tau": (T,), metric: (T, ...)}`` as numpy arrays; ``stable`` is the exact test
-        (abscissa < 0), ``theorem1_horizon`` the finite-time horizon of eq. (23).
+        :class:`DelaySweep`; with a deprecated PDDesign the old dict ``{"tau": (T,), metric:
+        (T, ...)}``. ``stable`` is the exact test (abscissa < 0), ``theorem1_horizon`` the
+        finite-time horizon of eq. (23).
     """
+    problem, controller, legacy = _typed(problem, controller)
     t = _check_taus(taus)
-    design = with_max_delay(design, float(t.max()))
+    problem = problem.with_max_delay(float(t.max()))
     sharding = batch_sharding() if shard else None
     placed, size = shard_batch(t, sharding)
-    out = _delay_metrics(design, gains, placed, dt, sharding)
-    return {"tau": t, **to_host(out, size)}
+    metrics = to_host(_delay_metrics(problem, controller, placed, dt, sharding), size)
+    return {"tau": t, **metrics.to_dict()} if legacy else DelaySweep(t, metrics)
 
 
-def critical_delays(design: PDDesign, gain_sets) -> np.ndarray:
-    """Critical delay [s] of the linearised loop for each of ``G`` gain sets.
+@eqx.filter_jit
+def _critical_delays(problem, controllers):
+    trace_counts["critical_delays"] += 1
 
-    ``gain_sets``: ``{"Kp": (G, n), "Kv": (G, n)}``.
+    def one(c):
+        lin = problem.linearize(c)
+        return critical_delay(lin.A0, lin.A1)
 
-    ``inf``: stable for every delay; ``0``: unstable without delay (see
-    :func:`jaxdelay.stability.critical_delay`, evaluated by the eigenvalue method on the host).
+    return jax.vmap(one)(controllers)
+
+
+def _stack(controllers):
+    try:
+        return jax.tree.map(lambda *xs: jnp.stack(xs), *controllers)
+    except ValueError as e:
+        raise ValueError(f"controllers must all have the same structure and shapes ({e})") from None
+
+
+def critical_delays(problem, controllers) -> np.ndarray:
+    """Critical delay [s] of the linearised loop for each of ``G`` controllers.
+
+    ``controllers``: a sequence of controllers of one type and shape (deprecated: with a
+    PDDesign, ``{"Kp": (G, n), "Kv": (G, n)}``). ``inf``: stable for every delay; ``0``:
+    unstable without delay (:func:`jaxdelay.stability.critical_delay`, the eigenvalue method,
+    evaluated on the host).
     """
+    if isinstance(problem, PDDesign):
+        Kp, Kv = jnp.atleast_2d(controllers["Kp"]), jnp.atleast_2d(controllers["Kv"])
+        controllers = [DelayedPD(p, v) for p, v in zip(Kp, Kv, strict=True)]
+        problem = problem.problem
+    elif not isinstance(problem, DesignProblem):
+        raise ValueError(f"problem must be a DesignProblem; got {type(problem).__name__}")
+    controllers = list(controllers)
+    if not controllers or not all(isinstance(c, AbstractController) for c in controllers):
+        raise ValueError("controllers must be a non-empty sequence of controllers")
+    placed, size = shard_batch(_stack(controllers), None)
+    return np.asarray(_critical_delays(problem, placed))[:size]
 
-    @jax.jit
-    def run(gs):
-        def one(g):
-            lin = linearize(design.loop(g))
-            return critical_delay(lin.A0, lin.A1)
 
-        return jax.vmap(one)(gs)
+@eqx.filter_jit
+def _reoptimize(problem, controller, parametrization, taus, steps, learning_rate, clip_norm,
+                sharding):  # fmt: skip
+    trace_counts["reoptimize_per_delay"] += 1
 
-    return np.asarray(run(gain_sets))
+    def one(tau):
+        return learn_scan(
+            problem.with_delay(tau),
+            controller,
+            parametrization,
+            steps=steps,
+            learning_rate=learning_rate,
+            clip_norm=clip_norm,
+        )
+
+    return batched(one, sharding)(taus)
 
 
 def reoptimize_per_delay(
-    design: PDDesign,
+    problem,
     initial,
     taus,
     *,
     steps: int,
     learning_rate: float = 0.3,
     clip_norm: float = 1.0,
-    parametrization: str = "derivative-time",
+    parametrization: AbstractParametrization | str | None = None,
     shard: bool = True,
 ) -> ScanResult:
-    """Minimise ``design.loss`` separately at every delay, in one vmapped optimisation.
+    """Minimise ``problem.loss`` separately at every delay, in one vmapped optimisation.
 
-    Each delay runs ``steps`` adam steps of :func:`jaxdelay.optimize.minimize_scan` from the same
-    ``initial`` gains, in the ``parametrization`` of :func:`jaxdelay.design.learn_pd_gains`.
-    Returns a :class:`~jaxdelay.optimize.ScanResult` batched over the delays: ``params["Kp"]``
-    ``(T, n)`` (always gains), ``best_loss`` ``(T,)``, ``losses`` ``(T, steps)`` (numpy).
+    Each delay runs ``steps`` adam steps of :func:`jaxdelay.design.learn_scan` from the same
+    ``initial`` controller in ``parametrization`` (default :class:`DerivativeTime`; a name with a
+    deprecated PDDesign). Returns a :class:`~jaxdelay.optimize.ScanResult` batched over the
+    delays (numpy): ``params`` the controllers with leaves ``(T, ...)`` (with a PDDesign:
+    ``{"Kp": (T, n), "Kv": (T, n)}``), ``best_loss`` ``(T,)``, ``losses`` ``(T, steps)``.
     """
+    problem, controller, legacy = _typed(problem, initial)
+    if parametrization is None:
+        parametrization = DerivativeTime()
+    elif isinstance(parametrization, str):
+        parametrization = parametrization_from_name(parametrization)
+    parametrization.check(controller)
     t = _check_taus(taus)
-    design = with_max_delay(design, float(t.max()))
-    start = to_design_variables(gain_arrays(initial, design.n), parametrization)
+    problem = problem.with_max_delay(float(t.max()))
     sharding = batch_sharding() if shard else None
     placed, size = shard_batch(t, sharding)
-
-    @jax.jit
-    def run(ts):
-        def one(tau):
-            d = design.with_delay(tau)
-            res = minimize_scan(
-                lambda p: d.loss(from_design_variables(p, parametrization)),
-                start,
-                steps=steps,
-                learning_rate=learning_rate,
-                clip_norm=clip_norm,
-            )
-            return eqx.tree_at(
-                lambda r: r.params, res, from_design_variables(res.params, parametrization)
-            )
-
-        return batched(one, sharding)(ts)
-
-    return to_host(run(placed), size)
+    res = _reoptimize(problem, controller, parametrization, placed, int(steps),
+                      float(learning_rate), float(clip_norm), sharding)  # fmt: skip
+    res = to_host(res, size)
+    if legacy:
+        res = eqx.tree_at(lambda r: r.params, res, {"Kp": res.params.Kp, "Kv": res.params.Kv})
+    return res
 
 
-def gain_map(design: PDDesign, kp, kv, tau=None, *, unit=None) -> GainChart:
-    """Spectral abscissa of the linearised loop over a ``(Kp, Kv)`` grid (:func:`gain_chart`).
+@eqx.filter_jit
+def _gain_abscissa(problem, controller, unit, Kp, Kv, tau):
+    trace_counts["gain_map"] += 1
 
-    The gains of every joint scale together: ``Kp = kp * unit``, ``Kv = kv * unit`` with
-    ``unit = N_v C_E`` [V s/rad] by default, so ``kp`` [rad/s] is the decoupled joint's
-    bandwidth without delay and ``kv`` is dimensionless. ``abscissa`` has shape ``(len(kv),
-    len(kp))``; ``tau`` defaults to the design's delay.
+    def one(p, v):
+        c = eqx.tree_at(lambda c: (c.Kp, c.Kv), controller, (p * unit, v * unit))
+        lin = problem.linearize(c)
+        return spectral_abscissa(lin.A0, lin.A1, tau, N=problem.N)
+
+    return jax.vmap(lambda v: jax.vmap(lambda p: one(p, v))(Kp))(Kv)
+
+
+def gain_map(problem, *args, tau=None, unit=None) -> GainChart:
+    """Spectral abscissa of the linearised loop over a ``(Kp, Kv)`` grid.
+
+    ``gain_map(problem, controller, kp, kv, tau=None, *, unit=None)`` for any controller with
+    gains ``Kp`` and ``Kv`` (its other leaves fixed); deprecated: ``gain_map(design, kp, kv,
+    tau=None, *, unit=None)`` with a PDDesign (a delayed PD). The gains of every joint scale
+    together: ``Kp = kp * unit``, ``Kv = kv * unit`` with ``unit = N_v C_E`` [V s/rad] by
+    default, so for the voltage PD ``kp`` [rad/s] is the decoupled joint's bandwidth without
+    delay and ``kv`` is dimensionless (give ``unit=1`` for gains in their own units, e.g. the
+    computed-torque law's 1/s^2 and 1/s). ``abscissa`` has shape ``(len(kv), len(kp))``;
+    ``tau`` defaults to the problem's delay; at Chebyshev degree ``problem.N``.
     """
-    unit = design.plant.motors.back_emf_gain() if unit is None else jnp.asarray(unit, float)
-
-    def system(p, v):
-        lin = linearize(design.loop({"Kp": p * unit, "Kv": v * unit}))
-        return lin.A0, lin.A1
-
-    return gain_chart(system, kp, kv, design.tau if tau is None else tau, N=design.N)
+    if isinstance(problem, PDDesign):
+        problem, controller = problem.problem, DelayedPD(jnp.ones(problem.n), jnp.ones(problem.n))
+    else:
+        controller, *args = args
+        problem, controller, _ = _typed(problem, controller)
+    if len(args) == 3 and tau is None:
+        *args, tau = args
+    if len(args) != 2:
+        raise ValueError("gain_map takes the grids kp and kv (and optionally tau)")
+    kp, kv = check_grid("kp", args[0]), check_grid("kv", args[1])
+    if not (hasattr(controller, "Kp") and hasattr(controller, "Kv")):
+        raise ValueError(
+            f"gain_map needs a controller with Kp and Kv; got {type(controller).__name__}"
+        )
+    unit = problem.plant.motors.back_emf_gain() if unit is None else jnp.asarray(unit, float)
+    unit = jnp.broadcast_to(unit, (problem.n,))
+    tau = problem.tau if tau is None else check_delay(tau)
+    abscissa = _gain_abscissa(problem, controller, unit, kp, kv, tau)
+    return GainChart(kp, kv, abscissa, tau, problem.N)
