@@ -13,7 +13,8 @@ log Ki for the PID), with the same budget:
 
 Each learned law, its start and the eq. (19) PD are then evaluated at dt = 1 ms: the tracking ISE
 on the step at tau = 0.2 s and at tau = 0 (the delay's effect on the same gains), the spectral
-abscissa at 0.2 s and the critical delay of the loop linearised at its equilibrium. Writes
+abscissa at 0.2 s and the critical delay of the loop linearised at its equilibrium (eigenvalue
+method; where it fails, a tau chart on [0, 1 s] refined by bisection). Writes
 ``<out>/controllers.json`` and prints a markdown table.
 
     python experiments/controllers.py [--steps 100] [--out runs/controllers]
@@ -37,6 +38,7 @@ import jaxdelay as jd  # noqa: E402
 import jaxdelay.design as jdd  # noqa: E402
 from jaxdelay.control import DelayedComputedTorque, DelayedPD, DelayedPID  # noqa: E402
 from jaxdelay.paper.references import AMPLITUDE, paper_reference  # noqa: E402
+from jaxdelay.stability.charts import chart_critical_delay  # noqa: E402
 
 TAU = 0.2
 
@@ -118,11 +120,15 @@ def main(argv=None):
         rows[f"{name}, learned"] = res.params
 
     names = list(rows)
-    tau_c = {}
+    tau_c, method = {}, {}
     for kind in {type(c) for c in rows.values()}:  # one batch per controller type
         group = [n for n in names if type(rows[n]) is kind]
         for n, t in zip(group, jdd.critical_delays(evaluate, [rows[n] for n in group])):
-            tau_c[n] = float(t)
+            tau_c[n], method[n] = float(t), "eigenvalue method"
+            if np.isnan(t):  # the Kronecker pencil failed: tau chart + bisection instead
+                lin = evaluate.linearize(rows[n])
+                tau_c[n] = chart_critical_delay(lin.A0, lin.A1, np.linspace(0.0, 1.0, 201))[0]
+                method[n] = "tau chart on [0, 1 s] + bisection"
     results = {}
     for n in names:
         at_tau = _metrics(evaluate, rows[n])
@@ -134,6 +140,7 @@ def main(argv=None):
             "failed": bool(at_tau.failed),
             "abscissa": float(at_tau.abscissa),
             "critical_delay": tau_c[n],
+            "critical_delay_method": method[n],
         }
     seconds = time.perf_counter() - t_start
     out = Path(args.out)
@@ -148,7 +155,8 @@ def main(argv=None):
         g = ", ".join(f"{k} {v[0]:.3g}" for k, v in r["gains"].items())
         print(
             f"| {n} | {g} | {r['tracking_tau']:.3g}{' (failed)' if r['failed'] else ''} | "
-            f"{r['tracking_0']:.3g} | {r['abscissa']:.3g} | {r['critical_delay']:.3g} |"
+            f"{r['tracking_0']:.3g} | {r['abscissa']:.3g} | {r['critical_delay']:.3g}"
+            f"{'' if r['critical_delay_method'] == 'eigenvalue method' else ' (chart)'} |"
         )
     print(f"\ntotal {seconds:.0f} s")
 
