@@ -13,7 +13,7 @@ import jax
 import jax.numpy as jnp
 
 import jaxdelay as jd
-from jaxdelay.closed_loop import ClosedLoop
+from jaxdelay.loop.closed_loop import ClosedLoop
 
 AMPLITUDE = (0.01, 0.01, 0.1, 0.01, 0.1)
 
@@ -21,7 +21,7 @@ AMPLITUDE = (0.01, 0.01, 0.1, 0.01, 0.1)
 def paper_loop(gain_scale=1.0):
     """``(loop, y0)``: the ClosedLoop vector field with Kp scaled by ``gain_scale``, and y(0)."""
     plant = jd.paper_plant()
-    q0 = jnp.asarray(jd.model.PAPER_Q0)
+    q0 = jnp.asarray(jd.paper.PAPER_Q0)
     kp = 5.0 * plant.motors.back_emf_gain()
     pid = jd.control.DelayedPID(kp, 5.0 * kp / 4.0, jnp.zeros_like(kp))
     pid = eqx.tree_at(lambda p: p.Kp, pid, gain_scale * pid.Kp)

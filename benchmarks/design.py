@@ -34,7 +34,7 @@ from jaxdelay.sweep import delay_sweep
 
 def problem(t1=2.0, dt=0.004, max_delay=0.2):
     plant = jd.paper_plant()
-    q0 = jnp.asarray(jd.model.PAPER_Q0)
+    q0 = jnp.asarray(jd.paper.PAPER_Q0)
     design = pd_design(
         plant, paper_reference("step", plant, q0), 0.2, t1, dt, AMPLITUDE, max_delay=max_delay
     )

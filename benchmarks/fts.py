@@ -42,7 +42,7 @@ def main(argv=None):
     parser.add_argument("--out", default=str(Path(__file__).parent / "results"))
     args = parser.parse_args(argv)
     tau = args.tau
-    plant, q0 = jd.paper_plant(), jd.model.PAPER_Q0
+    plant, q0 = jd.paper_plant(), jd.paper.PAPER_Q0
     loops = {
         "eq. (19) PD": loop_matrices(plant, build_controllers(plant, q0)["pd"], q0),
         "learned PD": loop_matrices(plant, learned_pd(), q0),

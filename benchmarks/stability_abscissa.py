@@ -48,7 +48,7 @@ def _pd_loop():
     from jaxdelay.control import DelayedPD, eq19_gains
 
     plant = jd.paper_plant()
-    q0 = jnp.asarray(jd.model.PAPER_Q0)
+    q0 = jnp.asarray(jd.paper.PAPER_Q0)
     Kp, Kv = eq19_gains(jnp.diag(plant.chain.inertia_matrix(q0)), plant.motors, 100.0)
     lin = jd.linearize(jd.ClosedLoop(plant, DelayedPD(Kp, Kv), jd.reference.JointStep(q0, q0)))
     return lin.A0, lin.A1
@@ -62,7 +62,7 @@ def main(argv=None):
     parser.add_argument("--out", default=str(Path(__file__).parent / "results"))
     args = parser.parse_args(argv)
     tau = args.tau
-    systems = {"printed A_L0, A_L1": st.paper_matrices(), "linearised PD loop": _pd_loop()}
+    systems = {"printed A_L0, A_L1": jd.paper.paper_matrices(), "linearised PD loop": _pd_loop()}
     rows, timing = [], {}
     for name, (A0, A1) in systems.items():
         A0, A1 = jnp.asarray(A0), jnp.asarray(A1)

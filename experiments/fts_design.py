@@ -27,10 +27,10 @@ import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
 import jaxdelay as jd  # noqa: E402
-from jaxdelay.config import resolve  # noqa: E402
+from jaxdelay.app.config import resolve  # noqa: E402
+from jaxdelay.app.runs import _design  # noqa: E402
 from jaxdelay.design import FTS_BANDWIDTH, formula_gains  # noqa: E402
 from jaxdelay.paper.fts_table import LEARNED_PD, horizon_upper_bound  # noqa: E402
-from jaxdelay.runs import _design  # noqa: E402
 from jaxdelay.stability import fts, state_weight  # noqa: E402
 from jaxdelay.sweep import critical_delays  # noqa: E402
 
@@ -41,7 +41,7 @@ def main(argv=None):
     parser.add_argument("--config", default=str(Path(__file__).parent / "fts_design.toml"))
     args = parser.parse_args(argv)
     config = resolve(args.config)
-    plant, q0 = jd.paper_plant(), jnp.asarray(jd.model.PAPER_Q0)
+    plant, q0 = jd.paper_plant(), jnp.asarray(jd.paper.PAPER_Q0)
     design = _design(config, plant, q0, "step", dt=config["problem"]["eval_dt"])
     run = np.load(Path(args.learned) / "stages" / "optimize.npz")
     sets = {

@@ -1,11 +1,10 @@
 """jaxdelay: differentiable models, delayed closed loops and stability for robot manipulators."""
 
-# jaxdelay.linearization is the module, jd.linearize its function (a module named like the
-# function would be shadowed by it)
-from jaxdelay import control, linearization, model, reference, solver, stability
-from jaxdelay.closed_loop import ClosedLoop, Simulation, simulate
-from jaxdelay.linearization import Linearization, linearize
-from jaxdelay.model import DCMotors, OpenChain, Plant, paper_plant
+from jaxdelay import control, loop, model, optimize, paper, reference, solver, stability
+from jaxdelay.loop.closed_loop import ClosedLoop, Simulation, simulate
+from jaxdelay.loop.linearization import Linearization, linearize
+from jaxdelay.model import DCMotors, OpenChain, Plant
+from jaxdelay.paper import paper_plant
 from jaxdelay.solver import RESULTS, Solution, SolverFailedError, solve_dde
 
 __all__ = [
@@ -19,9 +18,11 @@ __all__ = [
     "Solution",
     "SolverFailedError",
     "control",
-    "linearization",
+    "loop",
     "linearize",
     "model",
+    "optimize",
+    "paper",
     "paper_plant",
     "reference",
     "simulate",

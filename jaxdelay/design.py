@@ -40,10 +40,10 @@ import jax.numpy as jnp
 import numpy as np
 from jax import Array
 
-from jaxdelay.closed_loop import ClosedLoop, simulate
 from jaxdelay.control.gains import eq19_gains
 from jaxdelay.control.pd import DelayedPD
-from jaxdelay.linearization import linearize
+from jaxdelay.loop.closed_loop import ClosedLoop, simulate
+from jaxdelay.loop.linearization import linearize
 from jaxdelay.model.plant import Plant, join_state
 from jaxdelay.objectives import control_effort, tracking_error, voltage_excess
 from jaxdelay.optimize import OptimizeResult, minimize

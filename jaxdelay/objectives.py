@@ -9,7 +9,7 @@ from __future__ import annotations
 import jax.numpy as jnp
 from jax import Array
 
-from jaxdelay.closed_loop import Simulation
+from jaxdelay.loop.closed_loop import Simulation
 
 
 def _time_average(ts: Array, values: Array) -> Array:

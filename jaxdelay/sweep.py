@@ -23,7 +23,7 @@ from jaxdelay.design import (
     to_design_variables,
     with_max_delay,
 )
-from jaxdelay.linearization import linearize
+from jaxdelay.loop.linearization import linearize
 from jaxdelay.optimize import ScanResult, minimize_scan
 from jaxdelay.stability import critical_delay
 from jaxdelay.stability.charts import GainChart, gain_chart

@@ -5,7 +5,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jaxdelay.model import DCMotors, actuator_matrices, paper_motors
+from jaxdelay.model import DCMotors, actuator_matrices
+from jaxdelay.paper import paper_motors
 from jaxdelay.paper.actuator_section import EQ7
 from jaxdelay.paper.printed import TABLE3
 from jaxdelay.paper.typo_search import explain

@@ -26,7 +26,7 @@ GAP = LATE[0] - EARLY[0]
 
 def growth_and_abscissa(kv_ratio, taus, max_steps=16384):
     plant = jd.paper_plant()
-    q0 = jnp.asarray(jd.model.PAPER_Q0)
+    q0 = jnp.asarray(jd.paper.PAPER_Q0)
     nvce = plant.motors.back_emf_gain()
     pd = DelayedPD(5.0 * nvce, kv_ratio * nvce)
     amp = 0.01 * jnp.asarray(AMPLITUDE)

@@ -6,7 +6,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jaxdelay.model import OpenChain, paper_chain
+from jaxdelay.model import OpenChain
+from jaxdelay.paper import paper_chain
 
 RNG = np.random.default_rng(1)
 

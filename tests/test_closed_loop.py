@@ -6,11 +6,12 @@ import numpy as np
 import pytest
 
 import jaxdelay as jd
-from jaxdelay.closed_loop import ClosedLoop, simulate
 from jaxdelay.control.computed_torque import DelayedComputedTorque
 from jaxdelay.control.pd import DelayedPD
 from jaxdelay.control.pid import DelayedPID
-from jaxdelay.model import DCMotors, OpenChain, Plant, join_state, paper_motors
+from jaxdelay.loop.closed_loop import ClosedLoop, simulate
+from jaxdelay.model import DCMotors, OpenChain, Plant, join_state
+from jaxdelay.paper import paper_motors
 from jaxdelay.reference import JointSinusoid, JointStep, LoopPath, TabulatedReference
 
 G = 9.81
@@ -34,7 +35,7 @@ def _vertical_slide():
 def test_computed_torque_exact_model_gives_critically_damped_errors():
     """No delay, exact model: e'' + 2 w e' + w^2 e = 0, so e(t) = e0 (1 + w t) exp(-w t)."""
     plant = jd.paper_plant()
-    q0 = jnp.asarray(jd.model.PAPER_Q0)
+    q0 = jnp.asarray(jd.paper.PAPER_Q0)
     dq = jnp.asarray([0.01, 0.01, 0.05, 0.01, 0.05])
     w = 5.0
     ctrl = DelayedComputedTorque.critically_damped(plant, w)
@@ -109,8 +110,8 @@ def test_sinusoid_derivatives_closed_form():
 
 
 def test_cartesian_reference_puts_end_effector_on_path():
-    chain = jd.model.paper_chain()
-    q0 = jnp.asarray(jd.model.PAPER_Q0)
+    chain = jd.paper.paper_chain()
+    q0 = jnp.asarray(jd.paper.PAPER_Q0)
     path = LoopPath(chain.end_effector(q0), period=20.0)
     ref = TabulatedReference.from_path(chain, path, 20.0, q0, knots=201)
     ts = jnp.linspace(0.0, 20.0, 57)
@@ -172,7 +173,7 @@ def test_gradients_reach_gains_and_delay_and_vmap_over_delays(slide):
 
 def test_frozen_jacobian_ros2_matches_exact_on_paper_loop():
     plant = jd.paper_plant()
-    q0 = jnp.asarray(jd.model.PAPER_Q0)
+    q0 = jnp.asarray(jd.paper.PAPER_Q0)
     amp = jnp.asarray([0.01, 0.01, 0.1, 0.01, 0.1])
     kp = 5 * plant.motors.back_emf_gain()
     pid = DelayedPID(kp, 5 * kp / 4, jnp.zeros(5))

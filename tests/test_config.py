@@ -4,7 +4,7 @@ import tomllib
 
 import pytest
 
-from jaxdelay.config import SCHEMA, ConfigError, dumps, parse_override, resolve
+from jaxdelay.app.config import SCHEMA, ConfigError, dumps, parse_override, resolve
 
 
 def test_defaults_cover_the_schema_and_round_trip_through_toml(tmp_path):

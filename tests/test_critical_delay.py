@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 import jaxdelay.stability as st
-from jaxdelay.stability.printed_matrices import A_L0, A_L1
+from jaxdelay.paper.printed import A_L0, A_L1
 
 
 def scalar_truth(a, b):

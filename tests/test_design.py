@@ -7,9 +7,10 @@ import numpy as np
 import pytest
 
 from jaxdelay.design import learn_pd_gains, pd_design
-from jaxdelay.linearization import linearize
-from jaxdelay.model import DCMotors, OpenChain, Plant, paper_motors
+from jaxdelay.loop.linearization import linearize
+from jaxdelay.model import DCMotors, OpenChain, Plant
 from jaxdelay.optimize import minimize
+from jaxdelay.paper import paper_motors
 from jaxdelay.reference import JointStep
 from jaxdelay.stability import spectral_abscissa
 

@@ -19,11 +19,11 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jaxdelay import cli
-from jaxdelay.config import ConfigError, parse_override, resolve
+from jaxdelay.app import cli
+from jaxdelay.app.config import ConfigError, parse_override, resolve
+from jaxdelay.app.runs import RunDir, RunDirError, _sweep_finding, _sweep_summary
 from jaxdelay.io import OutputPathError, check_output_dir, write_json_atomic
 from jaxdelay.optimize import minimize
-from jaxdelay.runs import RunDir, RunDirError, _sweep_finding, _sweep_summary
 from jaxdelay.solver import RESULTS, solve_dde
 
 
@@ -70,7 +70,8 @@ def _design(**kw):
 
 
 def _one_joint_plant():
-    from jaxdelay.model import DCMotors, OpenChain, Plant, paper_motors
+    from jaxdelay.model import DCMotors, OpenChain, Plant
+    from jaxdelay.paper import paper_motors
 
     chain = OpenChain("P", axes=[[1, 0, 0]], link_vectors=[[0.1, 0, 0]], com=[[0.05, 0, 0]],
                       masses=[0.5], gravity=(0, 0, 0))  # fmt: skip
@@ -404,7 +405,7 @@ def test_float32_is_announced(call):
 
 def test_a_run_that_fails_midway_frees_its_directory(tmp_path, monkeypatch):
     """In a long-lived process (a notebook), a failed run must not keep its directory locked."""
-    from jaxdelay import runs
+    from jaxdelay.app import runs
 
     def fail(*args):
         raise RuntimeError("boom")

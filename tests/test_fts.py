@@ -17,9 +17,9 @@ import pytest
 import scipy.linalg as sl
 from scipy.integrate import quad, solve_ivp
 
+from jaxdelay.paper.printed_matrices import paper_matrices
 from jaxdelay.stability import fts, layer_lower_bound, state_weight, worst_case_growth
 from jaxdelay.stability.exact_fts import _expm, clenshaw_curtis_weights
-from jaxdelay.stability.printed_matrices import paper_matrices
 from jaxdelay.stability.spectrum import generator_matrix
 
 A, B, TAU = -1.0, 0.5, 1.0
@@ -255,7 +255,7 @@ def test_fts_hinge_is_the_negative_part_of_the_margin():
 def test_design_fts_term_gradient_matches_finite_differences():
     """The ``fts`` loss term of PDDesign on the paper robot (learned PD gains, tau = 0.2 s)."""
     from jaxdelay.design import pd_design
-    from jaxdelay.model import PAPER_Q0, paper_plant
+    from jaxdelay.paper import PAPER_Q0, paper_plant
     from jaxdelay.paper.fts_table import LEARNED_PD
     from jaxdelay.paper.references import AMPLITUDE, paper_reference
 
@@ -301,7 +301,7 @@ def test_stiff_learned_loop_maximiser_realises_G_in_simulation():
     solver (scipy Radau): the growth (a rigorous lower bound on the exact G) is far above 1, so
     the loop is not FTS there, but it is only within a factor 3 of G_N: on this stiff loop the
     discrete evolution is not converged (the closed-form layer value is larger still)."""
-    from jaxdelay.model import PAPER_Q0, paper_plant
+    from jaxdelay.paper import PAPER_Q0, paper_plant
     from jaxdelay.paper.fts_table import BANDWIDTH, learned_pd, loop_matrices
     from jaxdelay.paper.references import AMPLITUDE
 

@@ -13,7 +13,8 @@ from jaxdelay.control import (
     kv_critical,
     omega0_from_kp,
 )
-from jaxdelay.model import DCMotors, OpenChain, Plant, join_state, paper_motors, split_state
+from jaxdelay.model import DCMotors, OpenChain, Plant, join_state, split_state
+from jaxdelay.paper import paper_motors
 from jaxdelay.paper.printed import TABLE4
 
 

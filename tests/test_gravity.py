@@ -19,7 +19,7 @@ from jaxdelay.control import (
     GravitySource,
     holding_voltage,
 )
-from jaxdelay.linearization import equilibrium, linearize, nominal_state
+from jaxdelay.loop.linearization import equilibrium, linearize, nominal_state
 from jaxdelay.reference import JointStep
 
 # Spong, Hutchinson, Vidyasagar's RR arm (the one of test_chain.py), gravity -y
@@ -288,4 +288,4 @@ def test_every_public_module_is_reachable_by_its_name():
         module = importlib.import_module(info.name)
         attr = getattr(importlib.import_module(parent), name)
         assert isinstance(attr, types.ModuleType) and attr is module, info.name
-    assert callable(jd.linearize) and jd.linearization.linearize is jd.linearize
+    assert callable(jd.linearize) and jd.loop.linearization.linearize is jd.linearize

@@ -8,10 +8,11 @@ import pytest
 
 import jaxdelay as jd
 import jaxdelay.stability as st
-from jaxdelay.closed_loop import ClosedLoop, simulate
 from jaxdelay.control import DelayedPD, DelayedPID, eq19_gains
-from jaxdelay.linearization import Linearization, linearize, nominal_state
-from jaxdelay.model import DCMotors, OpenChain, Plant, join_state, paper_motors
+from jaxdelay.loop.closed_loop import ClosedLoop, simulate
+from jaxdelay.loop.linearization import Linearization, linearize, nominal_state
+from jaxdelay.model import DCMotors, OpenChain, Plant, join_state
+from jaxdelay.paper import paper_motors
 from jaxdelay.paper.simulation_section import controllers
 from jaxdelay.reference import JointStep
 
@@ -73,7 +74,7 @@ def test_single_joint_pid_matches_hand_linearisation():
 @pytest.fixture(scope="module")
 def paper():
     plant = jd.paper_plant()
-    q0 = jnp.asarray(jd.model.PAPER_Q0)
+    q0 = jnp.asarray(jd.paper.PAPER_Q0)
     H = plant.chain.inertia_matrix(q0)
     Kp, Kv = eq19_gains(jnp.diag(H), plant.motors, 100.0)
     return plant, q0, DelayedPD(Kp, Kv + 0.3)
@@ -175,7 +176,7 @@ def test_paper_pid_decay_rate_matches_abscissa():
     offset, simulated on the nonlinear model with ROS2: the envelope of ||x - x_ref|| decays at
     the spectral abscissa of the loop linearised at rest on the reference (within 2 %)."""
     plant = jd.paper_plant()
-    q0 = jnp.asarray(jd.model.PAPER_Q0)
+    q0 = jnp.asarray(jd.paper.PAPER_Q0)
     pid = controllers(plant)["PID"]
     ref = JointStep(q0, q0, 0.0)
     tau = 0.2

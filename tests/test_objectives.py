@@ -3,7 +3,7 @@
 import jax.numpy as jnp
 import numpy as np
 
-from jaxdelay.closed_loop import Simulation
+from jaxdelay.loop.closed_loop import Simulation
 from jaxdelay.objectives import control_effort, tracking_error, voltage_excess
 
 

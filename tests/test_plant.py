@@ -6,7 +6,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jaxdelay.model import OpenChain, Plant, join_state, paper_chain, paper_motors, paper_plant
+from jaxdelay.model import OpenChain, Plant, join_state
+from jaxdelay.paper import paper_chain, paper_motors, paper_plant
 
 RNG = np.random.default_rng(2)
 

@@ -4,8 +4,9 @@ import json
 
 import pytest
 
-from jaxdelay.cli import main
-from jaxdelay.report import Report, Row, Section
+from jaxdelay.app.cli import main
+from jaxdelay.app.report import Report
+from jaxdelay.document import Row, Section
 
 
 @pytest.fixture(scope="module")
@@ -70,15 +71,19 @@ def test_simulation_section_short(tmp_path):
 
     sec = simulation_section(
         jd.paper_plant(),
-        jd.model.PAPER_Q0,
-        tmp_path,
+        jd.paper.PAPER_Q0,
         t_joint=1.5,
         t_path=1.0,
         dt=5e-3,
         check_tolerance=False,
     )
+    from jaxdelay.app.report import Report, figure_path
+
+    report = Report("test")
+    report.add(sec)
+    report.write(tmp_path)
     for fig in sec.figures:
-        assert (tmp_path / fig).stat().st_size > 10_000
+        assert (tmp_path / figure_path(fig)).stat().st_size > 10_000
     assert (tmp_path / "simulation.npz").exists()
     rms = {(r[0], r[1], r[2]): r[3:] for r in sec.tables[0].rows}
     # PID loses accuracy to the delay (its error grows), never diverges

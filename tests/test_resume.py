@@ -33,7 +33,7 @@ TIMEOUT = 240
 
 
 def _cli(out):
-    return [sys.executable, "-m", "jaxdelay.cli", "optimize", "--out", str(out), *ARGS]
+    return [sys.executable, "-m", "jaxdelay.app.cli", "optimize", "--out", str(out), *ARGS]
 
 
 @pytest.fixture(scope="module")
@@ -170,7 +170,7 @@ def test_ctrl_c_is_one_line_keeps_the_checkpoint_and_exits_130(xla_cache, tmp_pa
     out = tmp_path / "run"
     args = [*ARGS, "--set", "optimize.checkpoint_every=1"]  # the last --set wins
     p = subprocess.Popen(
-        [sys.executable, "-m", "jaxdelay.cli", "optimize", "--out", str(out), *args],
+        [sys.executable, "-m", "jaxdelay.app.cli", "optimize", "--out", str(out), *args],
         env=_env(xla_cache), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
     )  # fmt: skip
     deadline = time.monotonic() + TIMEOUT

@@ -6,7 +6,7 @@ import json
 import numpy as np
 import pytest
 
-from jaxdelay.cli import main
+from jaxdelay.app.cli import main
 
 TINY = [
     "--set", "problem.t1=0.2", "--set", "problem.dt=0.01", "--set", "problem.eval_dt=0.01",

@@ -15,7 +15,7 @@ from scipy.optimize import brentq
 from scipy.special import lambertw
 
 import jaxdelay.stability as st
-from jaxdelay.stability.printed_matrices import A_L0, A_L1
+from jaxdelay.paper.printed import A_L0, A_L1
 
 sa_jit = jax.jit(st.spectral_abscissa)
 

@@ -148,7 +148,7 @@ def test_bad_input():
     ],
 )
 def test_cli_stability_bad_input(tmp_path, capsys, argv, word):
-    from jaxdelay.cli import main
+    from jaxdelay.app.cli import main
 
     assert main(["stability", "--out", str(tmp_path), *argv]) == 2
     err = capsys.readouterr().err
@@ -156,7 +156,7 @@ def test_cli_stability_bad_input(tmp_path, capsys, argv, word):
 
 
 def test_cli_stability_help(capsys):
-    from jaxdelay.cli import main
+    from jaxdelay.app.cli import main
 
     with pytest.raises(SystemExit) as e:
         main(["stability", "--help"])
@@ -168,7 +168,7 @@ def test_cli_stability_help(capsys):
 @pytest.mark.slow
 def test_cli_stability_pid_writes_report(tmp_path):
     """The paper robot under PID: stable at 0.2 s, critical delay ~0.259 s (both methods)."""
-    from jaxdelay.cli import main
+    from jaxdelay.app.cli import main
 
     assert main(["stability", "--out", str(tmp_path), "--controller", "pid", "--n-taus", "12"]) == 0
     rep = json.loads((tmp_path / "report.json").read_text())

@@ -23,7 +23,8 @@ from jaxdelay.reference import JointStep
 from jaxdelay.sweep import critical_delays, delay_sweep, gain_map, reoptimize_per_delay
 
 SLIDE = """
-from jaxdelay.model import DCMotors, OpenChain, Plant, paper_motors
+from jaxdelay.model import DCMotors, OpenChain, Plant
+from jaxdelay.paper import paper_motors
 chain = OpenChain("P", axes=[[1, 0, 0]], link_vectors=[[0.1, 0, 0]], com=[[0.05, 0, 0]],
                   masses=[0.5], gravity=(0, 0, 0))
 m = paper_motors()

@@ -5,8 +5,9 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+import jaxdelay as jd
 import jaxdelay.stability as st
-from jaxdelay.stability.printed_matrices import A_L0, A_L1
+from jaxdelay.paper.printed import A_L0, A_L1
 
 
 def test_pi_variants_closed_form():
@@ -64,7 +65,7 @@ def test_margin_differentiable():
 
 
 def test_paper_check():
-    out = st.paper_theorem1_check()
+    out = jd.paper.paper_theorem1_check()
     for variant in ("theorem", "proof"):
         c = out["computed"][variant]
         assert not c["positive_definite"]

@@ -2,10 +2,10 @@
 
 from __future__ import annotations
 
+from jaxdelay.document import DIFFERS, Row, Section, Table
 from jaxdelay.model.actuator import DCMotors
 from jaxdelay.paper.printed import TABLE3
 from jaxdelay.paper.typo_search import explain
-from jaxdelay.report import DIFFERS, Row, Section, Table
 
 _PARAMS = ("R_R", "J_M", "N_v", "C_M", "C_E", "N_m")
 

@@ -10,18 +10,15 @@ amplitude x 10 rad/s).
 
 from __future__ import annotations
 
-from pathlib import Path
-
 import jax.numpy as jnp
 import numpy as np
 
-from jaxdelay.closed_loop import ClosedLoop
 from jaxdelay.control import DelayedPD
-from jaxdelay.linearization import linearize
+from jaxdelay.document import Curves, Table
+from jaxdelay.loop.closed_loop import ClosedLoop
+from jaxdelay.loop.linearization import linearize
 from jaxdelay.paper.references import AMPLITUDE
-from jaxdelay.plotting import curves
 from jaxdelay.reference import JointStep
-from jaxdelay.report import Table
 from jaxdelay.stability import (
     fts,
     generator_eigenvalues,
@@ -87,18 +84,18 @@ def horizon_upper_bound(A0, A1, tau, weight, ratio) -> float:
 def fts_comparison(
     loops: dict,
     tau: float,
-    out_path,
+    figure_name: str,
     *,
     pairs=PAIRS,
     N: int = 24,
     t_max: float = 10.0,
     n_times: int = 201,
-) -> tuple[Table, Path, list[str], dict]:
+) -> tuple[Table, Curves, list[str], dict]:
     """Theorem 1 vs exact FTS for ``loops = {label: (A0, A1, controller_states)}`` at ``tau``.
 
-    Returns ``(table, figure path, findings, metrics)``; ``metrics[label]`` holds the numbers
-    of each row (JSON-ready). Cost: four :func:`~jaxdelay.stability.fts` grids per loop (two
-    weights, N and 2N).
+    Returns ``(table, figure spec (file ``figure_name``), findings, metrics)``;
+    ``metrics[label]`` holds the numbers of each row (JSON-ready). Cost: four
+    :func:`~jaxdelay.stability.fts` grids per loop (two weights, N and 2N).
     """
     rows, growth, findings, metrics = [], {}, [], {}
     for label, (A0, A1, nz) in loops.items():
@@ -173,13 +170,13 @@ def fts_comparison(
         ],
         rows,
     )
-    fig = curves(
-        next(iter(growth.values()))[0][1:],  # t = 0 left out of the log axis
-        {k: g[1:] for k, (_, g) in growth.items()},
-        "t [s]",
-        "G(t)",
+    fig = Curves(
+        figure_name,
         f"Worst-case growth G(t) at tau = {tau} s (robot weight, N = {N})",
-        out_path,
+        x=next(iter(growth.values()))[0][1:],  # t = 0 left out of the log axis
+        series={k: g[1:] for k, (_, g) in growth.items()},
+        xlabel="t [s]",
+        ylabel="G(t)",
         logx=True,
         logy=True,
     )

@@ -11,9 +11,9 @@ from jaxdelay.control.gains import (
     kv_critical,
     omega0_from_kp,
 )
+from jaxdelay.document import Row, Section, Table
 from jaxdelay.model.plant import Plant
 from jaxdelay.paper.printed import TABLE4
-from jaxdelay.report import Row, Section, Table
 
 
 def gains_section(plant: Plant, q_design) -> Section:

@@ -6,8 +6,8 @@ import equinox as eqx
 import jax.numpy as jnp
 import numpy as np
 
+from jaxdelay.document import Section, Table
 from jaxdelay.model.plant import Plant
-from jaxdelay.report import Section, Table
 
 
 def model_section(plant: Plant, q0) -> Section:

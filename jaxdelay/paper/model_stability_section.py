@@ -3,7 +3,7 @@
 The printed A_L0, A_L1 are analysed in :mod:`jaxdelay.paper.stability_section`; here the loop is
 rebuilt from the model: plant (Tables 1-2) + controller + a constant reference at q0, linearised
 at the loop's equilibrium (Newton; under gravity the PD settles 0.5 mm below q0 on joint 4) by
-:func:`jaxdelay.linearization.linearize`, then analysed exactly
+:func:`jaxdelay.loop.linearization.linearize`, then analysed exactly
 (characteristic roots, critical delay, tau chart) and with Theorem 1.
 """
 
@@ -11,24 +11,21 @@ from __future__ import annotations
 
 import sys
 import time
-from pathlib import Path
 
 import jax.numpy as jnp
 import numpy as np
 
-from jaxdelay.closed_loop import ClosedLoop
 from jaxdelay.control import DelayedPD, eq19_gains
-from jaxdelay.linearization import linearize
+from jaxdelay.document import Row, Section, Table, TauChart, Theorem1Chart
+from jaxdelay.loop.closed_loop import ClosedLoop
+from jaxdelay.loop.linearization import linearize
 from jaxdelay.model.plant import Plant
-from jaxdelay.model.presets import PAPER_Q0
 from jaxdelay.paper.fts_table import fts_comparison, learned_pd, loop_matrices
+from jaxdelay.paper.printed import PAPER_ALPHA, PAPER_BETA, PAPER_Q0
 from jaxdelay.paper.simulation_section import controllers as simulation_controllers
-from jaxdelay.plotting import tau_chart_plot, theorem1_chart_plot
 from jaxdelay.reference import JointStep
-from jaxdelay.report import Row, Section, Table
 from jaxdelay.stability import critical_delay_info, rightmost_roots_info, theorem1
 from jaxdelay.stability.charts import chart_critical_delay, tau_chart, theorem1_chart
-from jaxdelay.stability.printed_matrices import PAPER_ALPHA, PAPER_BETA
 
 #: controller keys accepted by :func:`model_stability_section` (and the CLI)
 CONTROLLERS = ("pd", "pid", "computed-torque")
@@ -59,7 +56,6 @@ def _log(msg: str) -> None:
 
 def model_stability_section(
     plant: Plant,
-    out_dir,
     q0=PAPER_Q0,
     tau: float = 0.2,
     controllers=None,
@@ -71,7 +67,7 @@ def model_stability_section(
     """Linearise the paper's loop under each controller and analyse eq. (21) for it.
 
     Args:
-        plant: the paper plant.  out_dir: figures go to ``out_dir/figures/``.
+        plant: the paper plant.
         q0: ``(n,)`` configuration held by the reference [m / rad].
         tau: the delay examined [s], >= 0.
         controllers: subset of :data:`CONTROLLERS` (default: all).
@@ -89,7 +85,6 @@ def model_stability_section(
         raise ValueError(f"tau must be a finite delay >= 0 [s]; got {tau}")
     if isinstance(n_taus, bool) or not isinstance(n_taus, int) or n_taus < 2:
         raise ValueError(f"n_taus must be an int >= 2; got {n_taus!r}")
-    out_dir = Path(out_dir)
     q0 = jnp.asarray(q0, dtype=float)
     ctrls = build_controllers(plant, q0)
     ref = JointStep(q0, q0, 0.0)
@@ -201,12 +196,12 @@ def model_stability_section(
         )
         tc1 = theorem1_chart(A0, A1, taus, ALT_ALPHA, ALT_BETA, N=N, chart=chart)
         figures.append(
-            theorem1_chart_plot(
-                taus,
-                chart.abscissa,
-                tc1.horizon,
+            Theorem1Chart(
+                f"model_stability_theorem1_{name}.png",
                 f"{label}: Theorem 1 horizon (alpha = {ALT_ALPHA}, beta = {ALT_BETA}) vs exact",
-                out_dir / "figures" / f"model_stability_theorem1_{name}.png",
+                taus=taus,
+                abscissa=np.asarray(chart.abscissa),
+                horizon=np.asarray(tc1.horizon),
             )
         )
         stable_grid = np.asarray(chart.abscissa) < 0
@@ -236,11 +231,11 @@ def model_stability_section(
             findings.append(_freeze_finding(lin, ctrls[name], slow, tau))
     figures.insert(
         0,
-        tau_chart_plot(
-            taus,
-            charts,
+        TauChart(
+            "model_stability_tau_chart.png",
             "Spectral abscissa of the linearised paper loop against the delay",
-            out_dir / "figures" / "model_stability_tau_chart.png",
+            taus=taus,
+            series={k: np.asarray(v) for k, v in charts.items()},
             critical={f"{n}: {v:.3g} s": v for n, v in crit_marks.items()},
         ),
     )
@@ -263,7 +258,7 @@ def model_stability_section(
     )
     fts_loops["learned PD (jaxdelay compare)"] = loop_matrices(plant, learned_pd(), q0)
     fts_tab, fts_fig, fts_notes, _ = fts_comparison(
-        fts_loops, tau, out_dir / "figures" / "model_stability_fts_growth.png"
+        fts_loops, tau, "model_stability_fts_growth.png"
     )
     tables.append(fts_tab)
     figures.append(fts_fig)
@@ -300,7 +295,7 @@ def model_stability_section(
         ),
         rows=rows,
         tables=tables,
-        figures=[str(Path(f).relative_to(out_dir)) for f in figures],
+        figures=figures,
         findings=findings,
     )
 

@@ -10,21 +10,18 @@ from __future__ import annotations
 
 import sys
 import time
-from pathlib import Path
 
 import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxdelay.closed_loop import simulate
 from jaxdelay.control import DelayedComputedTorque, DelayedPD, DelayedPID
-from jaxdelay.io import write_npz_atomic
+from jaxdelay.document import Curves, JointPanels, Row, Section, Table
+from jaxdelay.loop.closed_loop import simulate
 from jaxdelay.model.plant import Plant, join_state
 from jaxdelay.paper.references import AMPLITUDE
-from jaxdelay.plotting import joint_panels, norm_plot
 from jaxdelay.reference import JointSinusoid, JointStep, LoopPath, TabulatedReference
-from jaxdelay.report import Row, Section, Table
 
 
 def controllers(plant: Plant, bandwidth: float = 5.0):
@@ -48,7 +45,6 @@ def _rms(error, scale):
 def simulation_section(
     plant: Plant,
     q0,
-    out_dir,
     tau: float = 0.2,
     t_joint: float = 10.0,
     t_path: float = 20.0,
@@ -60,9 +56,8 @@ def simulation_section(
 
     Adaptive Rodas4 at ``rtol`` (atol ``1e-3 rtol`` in m, rad, m/s, rad/s), output every ``dt``
     seconds; ``check_tolerance`` reruns one loop at ``rtol / 10`` and reports the difference.
-    Writes ``figures/fig5..fig8*.png`` and ``simulation.npz`` into ``out_dir``.
+    Its figure specs are ``fig5..fig8*.png`` and its arrays ``simulation.npz``.
     """
-    out_dir = Path(out_dir)
     q0 = jnp.asarray(q0, dtype=float)
     x0 = join_state(q0, jnp.zeros_like(q0))
     amp = jnp.asarray(AMPLITUDE)
@@ -115,13 +110,13 @@ def simulation_section(
         series = {f"{c}, tau = {d} s": results[rname, c, d].q for c in ctrls for d in taus}
         fig = "fig6_step.png" if rname == "step" else "fig7_sinusoid.png"
         figures.append(
-            joint_panels(
-                ts,
-                series,
-                plant.chain.joint_types,
+            JointPanels(
+                fig,
                 f"{rname} responses, PID vs proposed, tau = 0 and {tau} s",
-                out_dir / "figures" / fig,
-                reference=results[rname, cname, 0.0].q_ref,
+                ts=ts,
+                series={k: np.asarray(v) for k, v in series.items()},
+                joint_types=plant.chain.joint_types,
+                reference=np.asarray(results[rname, cname, 0.0].q_ref),
             )
         )
         arrays[f"{rname}/ts"] = ts
@@ -133,13 +128,13 @@ def simulation_section(
     path_runs["PID, tau = 0.0 s"] = run(ctrls["PID"], cart, t_path, 0.0)
     any_run = next(iter(path_runs.values()))
     figures.append(
-        joint_panels(
-            np.asarray(any_run.ts),
-            {k: s.q for k, s in path_runs.items()},
-            plant.chain.joint_types,
+        JointPanels(
+            "fig5_joint_trajectories.png",
             "Joint trajectories along the Cartesian loop",
-            out_dir / "figures" / "fig5_joint_trajectories.png",
-            reference=any_run.q_ref,
+            ts=np.asarray(any_run.ts),
+            series={k: np.asarray(s.q) for k, s in path_runs.items()},
+            joint_types=plant.chain.joint_types,
+            reference=np.asarray(any_run.q_ref),
         )
     )
     ee_error = eqx.filter_jit(
@@ -160,16 +155,18 @@ def simulation_section(
     }
     norms = {k: jnp.sum((s.x - x0) ** 2, axis=1) for k, s in reg.items()}
     figures.append(
-        norm_plot(
-            np.asarray(reg[f"PID, tau = {tau} s"].ts),
-            norms,
+        Curves(
+            "fig8_state_norm.png",
             "Squared norm of the state deviation, controlled vs uncontrolled",
-            out_dir / "figures" / "fig8_state_norm.png",
+            x=np.asarray(reg[f"PID, tau = {tau} s"].ts),
+            series={k: np.asarray(v) for k, v in norms.items()},
+            xlabel="t [s]",
+            ylabel="||x(t) - x0||^2",
+            logy=True,
         )
     )
     for k, v in norms.items():
         rows.append(Row(f"||x - x0||^2 at t = {t_joint} s, {k}", None, float(v[-1]), "m^2, rad^2"))
-    write_npz_atomic(out_dir / "simulation.npz", {k: np.asarray(v) for k, v in arrays.items()})
 
     if check_tolerance:
         coarse = results["step", "PID", tau]
@@ -231,6 +228,7 @@ def simulation_section(
                 rms_rows,
             )
         ],
-        figures=[str(Path(f).relative_to(out_dir)) for f in figures],
+        figures=figures,
         findings=findings,
+        arrays={"simulation.npz": {k: np.asarray(v) for k, v in arrays.items()}},
     )

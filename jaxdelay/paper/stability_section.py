@@ -4,13 +4,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from jaxdelay.report import Row, Section, Table
-from jaxdelay.stability import (
-    critical_delay_info,
-    paper_matrices,
-    paper_theorem1_check,
-    rightmost_roots_info,
-)
+from jaxdelay.document import Row, Section, Table
+from jaxdelay.paper.printed_matrices import paper_matrices, paper_theorem1_check
+from jaxdelay.stability import critical_delay_info, rightmost_roots_info
 
 
 def printed_matrices_section(tau: float = 0.2, k: int = 8) -> Section:
@@ -75,7 +71,7 @@ def printed_matrices_section(tau: float = 0.2, k: int = 8) -> Section:
         key="printed_stability",
         title="Stability of the printed A_L0, A_L1 (Theorem 1, Section 5)",
         text=(
-            "The paper's A_L0 and A_L1 transcribed as printed (`jaxdelay.stability.paper_matrices`"
+            "The paper's A_L0 and A_L1 transcribed as printed (`jaxdelay.paper.paper_matrices`"
             "), alpha = 2.5, beta = 3, tau = 0.2 s. Exact stability from the characteristic "
             "equation det(sI - A0 - A1 e^{-s tau}) = 0 (pseudospectral discretisation, Newton "
             "polish)."

@@ -8,9 +8,9 @@
   the solution operator in the M2 norm, pseudospectral discretisation).
 
 Modules are named for what they hold (``theorem1_condition``: Theorem 1; ``exact_fts``: the
-exact finite-time growth; ``delay_margin``: the critical delay; ``printed_matrices``: the
-paper's A_L0, A_L1) so that the functions ``theorem1``, ``fts``, ``critical_delay`` and
-``paper_matrices`` exported here do not shadow them.
+exact finite-time growth; ``delay_margin``: the critical delay) so that the functions
+``theorem1``, ``fts`` and ``critical_delay`` exported here do not shadow them. The paper's
+printed A_L0, A_L1 are :func:`jaxdelay.paper.paper_matrices`.
 """
 
 from jaxdelay.stability.delay_margin import (
@@ -28,7 +28,6 @@ from jaxdelay.stability.exact_fts import (
     state_weight,
     worst_case_growth,
 )
-from jaxdelay.stability.printed_matrices import paper_matrices, paper_theorem1_check
 from jaxdelay.stability.spectrum import (
     RootsResult,
     characteristic_matrix,
@@ -56,8 +55,6 @@ __all__ = [
     "generator_matrix",
     "horizon_from_growth",
     "layer_lower_bound",
-    "paper_matrices",
-    "paper_theorem1_check",
     "pi_matrix",
     "polish_root",
     "rightmost_roots",

@@ -3,7 +3,7 @@ r"""Stability charts of system (21), ``x'(t) = A0 x(t) + A1 x(t - tau)``, each i
 * :func:`tau_chart` -- spectral abscissa over a grid of delays (one ``jax.vmap`` of
   :func:`jaxdelay.stability.spectral_abscissa`, jitted once per grid shape and ``N``).
 * :func:`gain_chart` -- spectral abscissa over a ``(Kp, Kv)`` grid for a user-supplied map
-  ``(Kp, Kv) -> (A0, A1)`` (e.g. the loop linearised by :func:`jaxdelay.linearization.linearize`).
+  ``(Kp, Kv) -> (A0, A1)`` (e.g. the loop linearised by :func:`jaxdelay.linearize`).
 * :func:`theorem1_chart` -- Theorem 1's horizon (eq. 23) beside exact asymptotic stability
   over the same delay grid: how conservative the theorem is.
 * :func:`chart_critical_delay` -- the first sign change of a tau chart, refined by bisection on

@@ -11,7 +11,7 @@ from jaxdelay.io import check_output_dir
 
 
 def _reproduce(args) -> int:
-    from jaxdelay.paper.reproduce import build_report
+    from jaxdelay.app.reproduce import build_report
 
     check_output_dir(args.out)
     report = build_report(args.sections, out_dir=args.out, write=True)
@@ -27,9 +27,10 @@ def _reproduce(args) -> int:
 
 
 def _stability(args) -> int:
-    from jaxdelay.model.presets import PAPER_Q0, paper_plant
+    from jaxdelay.app.report import Report
     from jaxdelay.paper.model_stability_section import CONTROLLERS, model_stability_section
-    from jaxdelay.report import Report
+    from jaxdelay.paper.printed import PAPER_Q0
+    from jaxdelay.paper.robot import paper_plant
 
     check_output_dir(args.out)
     if not (args.tau >= 0 and args.tau < float("inf")):
@@ -38,7 +39,7 @@ def _stability(args) -> int:
     if names is not None and args.controller not in CONTROLLERS:
         raise ValueError(f"--controller must be one of {list(CONTROLLERS)}; got {args.controller}")
     section = model_stability_section(
-        paper_plant(), args.out, PAPER_Q0, tau=args.tau, controllers=names, n_taus=args.n_taus
+        paper_plant(), PAPER_Q0, tau=args.tau, controllers=names, n_taus=args.n_taus
     )
     report = Report("jaxdelay stability report")
     report.add(section)
@@ -50,8 +51,8 @@ def _stability(args) -> int:
 
 
 def _design_run(args) -> int:
-    from jaxdelay import runs
-    from jaxdelay.config import parse_override, resolve
+    from jaxdelay.app import runs
+    from jaxdelay.app.config import parse_override, resolve
 
     overrides = [parse_override(o) for o in args.set]
     for flag, section, key in _SHORTCUTS[args.command]:
@@ -211,7 +212,7 @@ def _interrupted(args, hard_exit: bool) -> int:
         else "files already written are complete"
     )
     print(f"\njaxdelay {args.command}: interrupted (Ctrl-C); {kept}", file=sys.stderr)
-    runs = sys.modules.get("jaxdelay.runs")
+    runs = sys.modules.get("jaxdelay.app.runs")
     if runs is not None:
         runs.release_locks()
     if hard_exit:  # the console script: skip the interpreter's teardown, which once crashed

@@ -1,4 +1,4 @@
-"""The paper's printed closed-loop matrices A_L0, A_L1 (Section 5, "as in (35-36)").
+"""Theorem 1 applied to the paper's printed closed-loop matrices A_L0, A_L1 (Section 5).
 
 Transcribed entry by entry from the printed 10 x 10 arrays of system (21),
 ``x'(t) = A_L0 x(t) + A_L1 x(t - tau)``, with the paper's example data
@@ -28,62 +28,19 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = [
-    "A_L0",
-    "A_L1",
-    "PAPER_ALPHA",
-    "PAPER_BETA",
-    "PAPER_TAU",
-    "PAPER_SIGMA_PI",
-    "PAPER_LAMBDA_MAX",
-    "PAPER_T_EST",
-    "paper_matrices",
-    "paper_theorem1_check",
-]
-
-PAPER_ALPHA = 2.5
-PAPER_BETA = 3.0
-PAPER_TAU = 0.2
-#: sigma(Pi) as printed (the entry "124e5" is printed so; it reads 1.24e7).
-PAPER_SIGMA_PI = (8.3, 2.8e5, 7.2e5, 1.2, 6.4e5, 1245.0, 1245.0, 124e5, 4234.0, 4.1e6)
-PAPER_LAMBDA_MAX = 4.1e7
-PAPER_T_EST = 3.9e-8
-
-# fmt: off
-A_L0 = np.array(
-    [
-        [0, 1, 0, 0, 0, 0, 0, 0, 0, 0],
-        [0, -3.9e6, 0, 0, 0, 0, 0, 0, 0, 0],
-        [0, 0, 0, 1, 0, 0, 0, 0, 0, 0],
-        [0, 0, 0, -3.9e6, 8.42, -26.92, -1.5e-4, 0, 0, 0],
-        [0, 0, 0, 0, 0, 1, 0, 0, 0, 0],
-        [0, 0, 0, -3.27e3, 2.8e-2, -4.6e4, -0.24, 0, 0, 0],
-        [0, 0, 0, 0, 0, 0, 0, 1, 0, 0],
-        [0, 0, 0, 0, -4.1e-2, 0, 4.4e-3, -2.9e5, 0, 0],
-        [0, 0, 0, 0, 0, 0, 0, 0, 0, 1],
-        [0, 0, 0, 0, 0, 0, 0, 0, 0, -4.2e6],
-    ],
-    dtype=np.float64,
+from jaxdelay.paper.printed import (
+    A_L0,
+    A_L1,
+    PAPER_ALPHA,
+    PAPER_BETA,
+    PAPER_LAMBDA_MAX,
+    PAPER_SIGMA_PI,
+    PAPER_T_EST,
+    PAPER_TAU,
 )
+from jaxdelay.stability.theorem1_condition import theorem1
 
-A_L1 = np.array(
-    [
-        [0, 1, 0, 0, 0, 0, 0, 0, 0, 0],
-        [0, -2.33e5, 0, 0, 0, 0, 0, 0, 0, 0],
-        [0, 0, 0, 1, 0, 0, 0, 0, 0, 0],
-        [0, 0, 0, -2.3e3, 8.42, -4.28, -1.5e-3, 0, 0, 0],
-        [0, 0, 0, 0, 0, 1, 0, 0, 0, 0],
-        [0, 0, 0, -3.3e4, 0.18e-1, -4.6e4, -0.32, 0, 0, 0],
-        [0, 0, 0, 0, 0, 0, 0, 1, 0, 0],
-        [0, 0, 0, 0, -0.44e-1, 0, 2.4e-2, -2.3e4, 0, 0],
-        [0, 0, 0, 0, 0, 0, 0, 0, 0, 1],
-        [0, 0, 0, 0, 0, 0, 0, 0, 0, -3.2e5],
-    ],
-    dtype=np.float64,
-)
-# fmt: on
-A_L0.setflags(write=False)
-A_L1.setflags(write=False)
+__all__ = ["paper_matrices", "paper_theorem1_check"]
 
 
 def paper_matrices() -> tuple[np.ndarray, np.ndarray]:
@@ -100,8 +57,6 @@ def paper_theorem1_check() -> dict:
     the horizon; the printed sigma(Pi), lambda_max and T_est; and notes on the paper's internal
     inconsistencies.
     """
-    from jaxdelay.stability.theorem1_condition import theorem1
-
     out: dict = {
         "inputs": {"alpha": PAPER_ALPHA, "beta": PAPER_BETA, "tau": PAPER_TAU},
         "printed": {

@@ -20,7 +20,7 @@ own link) would have zero inertia. Each link is therefore a uniform solid cylind
 
 Gravity is -9.81 m/s^2 along z of the base frame (Fig. 1's vertical axis). Friction F is not in
 Table 2 and defaults to 0. Units are SI: the paper's initial condition q0 = (0, -17, 0, 1, 0) in
-mm / rad is ``PAPER_Q0`` in m / rad.
+mm / rad is ``PAPER_Q0`` (:mod:`jaxdelay.paper.printed`) in m / rad.
 """
 
 from __future__ import annotations
@@ -31,29 +31,7 @@ import numpy as np
 from jaxdelay.model.actuator import DCMotors
 from jaxdelay.model.chain import OpenChain
 from jaxdelay.model.plant import Plant
-
-#: Table 1 as printed.
-TABLE1 = {
-    "m": (0.2, 0.2, 0.5, 0.1, 0.01),
-    "rho_ii": ((-0.2, 0, 0), (0, 0.18, 0), (0, 0, -0.17), (0, 0, -0.165), (0, 0, -0.2)),
-    "rho_i": ((0.1, 0, 0), (0, -0.09, 0), (0, 0, 0.1), (0, 0, 0.1), (0, 0, 0.1)),
-    "e": ((1, 0, 0), (0, 1, 0), (1, 0, 0), (0, 0, 1), (0, 0, 1)),
-}
-
-#: Table 2 as printed (SI; the counter-EMF row is labelled C_e, the torque constant C_m).
-TABLE2 = {
-    "R_R": (8.40, 8.40, 84.30, 2.10, 16.0),
-    "J_M": (6.50e-06, 6.50e-06, 5.40e-07, 6.50e-06, 9.00e-09),
-    "N_v": (473.0, 473.0, 247.0, 994.0, 2100.0),
-    "C_M": (2.02e04, 2.02e04, 74200.0, 9800.0, 2000.0),
-    "C_E": (2.12e-03, 2.12e-03, 4.04e-04, 4.04e-04, 3.00e-03),
-    "N_m": (115.0, 115.0, 111.0, 111.0, 870.0),
-}
-
-PAPER_JOINT_TYPES = ("P", "P", "R", "P", "R")
-
-#: Initial configuration of Fig. 5, q0 = (0, -17 mm, 0, 1 mm, 0), in m / rad.
-PAPER_Q0 = (0.0, -0.017, 0.0, 0.001, 0.0)
+from jaxdelay.paper.printed import PAPER_JOINT_TYPES, TABLE1, TABLE2
 
 
 def cylinder_inertia(mass: float, axis_vector, radius: float) -> np.ndarray:

@@ -1,14 +1,19 @@
-"""Figures (matplotlib, Agg backend). Plotting only: every number comes from the caller."""
+"""Figures. Plotting only: every number comes from the caller.
+
+Figures are built as :class:`matplotlib.figure.Figure` objects, not through pyplot, so drawing
+needs no GUI backend and this module switches none (a notebook's backend stays as it is).
+:func:`render` draws a figure spec of :mod:`jaxdelay.document`.
+"""
 
 from __future__ import annotations
 
+import functools
 from pathlib import Path
 
-import matplotlib
+import numpy as np
+from matplotlib.figure import Figure as _MplFigure
 
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
+from jaxdelay import document
 
 _JOINT_UNITS = {"P": ("mm", 1e3), "R": ("rad", 1.0)}
 
@@ -19,7 +24,8 @@ def joint_panels(ts, series: dict, joint_types, title: str, path, reference=None
     Prismatic joints are drawn in mm, revolute in rad (as the paper's Fig. 5).
     """
     n = len(joint_types)
-    fig, axes = plt.subplots(n, 1, figsize=(7, 1.7 * n + 0.6), sharex=True)
+    fig = _MplFigure(figsize=(7, 1.7 * n + 0.6))
+    axes = fig.subplots(n, 1, sharex=True)
     axes = np.atleast_1d(axes)
     for i, (ax, jt) in enumerate(zip(axes, joint_types)):
         unit, scale = _JOINT_UNITS[jt]
@@ -47,7 +53,6 @@ def _save(fig, path) -> Path:
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_suffix(".tmp.png")
     fig.savefig(tmp, dpi=110)
-    plt.close(fig)
     tmp.replace(path)
     return path
 
@@ -60,7 +65,8 @@ def tau_chart_plot(
     ``critical`` maps a label to a critical delay [s] drawn as a vertical line. The y axis is
     symmetric-log so that abscissae of 1e-6 and 1e0 are both visible.
     """
-    fig, ax = plt.subplots(figsize=(7, 3.4))
+    fig = _MplFigure(figsize=(7, 3.4))
+    ax = fig.subplots()
     taus = np.asarray(taus)
     for label, values in series.items():
         ax.plot(taus, np.asarray(values), lw=1.3, label=label)
@@ -87,7 +93,8 @@ def theorem1_chart_plot(taus, abscissa, horizon, title: str, path) -> Path:
     """Theorem 1's horizon [s] (left axis, log) beside the exact spectral abscissa (right axis)
     over the delay; infinite horizons are drawn at the top of the axis."""
     taus, abscissa, horizon = (np.asarray(v, dtype=float) for v in (taus, abscissa, horizon))
-    fig, ax = plt.subplots(figsize=(7, 3.4))
+    fig = _MplFigure(figsize=(7, 3.4))
+    ax = fig.subplots()
     finite = horizon[np.isfinite(horizon) & (horizon > 0)]
     top = 10 * finite.max() if finite.size else 1.0
     shown = np.where(np.isinf(horizon), top, np.where(horizon > 0, horizon, np.nan))
@@ -110,7 +117,8 @@ def theorem1_chart_plot(taus, abscissa, horizon, title: str, path) -> Path:
 def gain_chart_plot(Kp, Kv, abscissa, title: str, path, xlabel="Kp", ylabel="Kv") -> Path:
     """Spectral abscissa ``(V, P)`` over a gain grid, with the stability boundary (level 0)."""
     Kp, Kv, abscissa = np.asarray(Kp), np.asarray(Kv), np.asarray(abscissa, dtype=float)
-    fig, ax = plt.subplots(figsize=(6, 4.2))
+    fig = _MplFigure(figsize=(6, 4.2))
+    ax = fig.subplots()
     mag = np.sign(abscissa) * np.log10(
         1.0
         + np.abs(abscissa)
@@ -134,7 +142,8 @@ def curves(
 ) -> Path:
     """Several curves ``label -> (len(x),)`` against ``x``; ``vlines``: ``label -> x`` markers
     (drawn only inside the range of ``x``)."""
-    fig, ax = plt.subplots(figsize=(7, 3.4))
+    fig = _MplFigure(figsize=(7, 3.4))
+    ax = fig.subplots()
     lo, hi = float(np.min(x)), float(np.max(x))
     for label, values in series.items():
         ax.plot(np.asarray(x), np.asarray(values, dtype=float), lw=1.4, label=label)
@@ -158,7 +167,8 @@ def curves(
 def grouped_bars(groups, series: dict, ylabel: str, title: str, path, logy=True) -> Path:
     """Bars per group (e.g. per joint or per reference), one colour per ``series`` label."""
     groups = list(groups)
-    fig, ax = plt.subplots(figsize=(max(6, 0.9 * len(groups) * len(series)), 3.4))
+    fig = _MplFigure(figsize=(max(6, 0.9 * len(groups) * len(series)), 3.4))
+    ax = fig.subplots()
     width = 0.8 / max(len(series), 1)
     for k, (label, values) in enumerate(series.items()):
         pos = np.arange(len(groups)) + (k - (len(series) - 1) / 2) * width
@@ -172,3 +182,43 @@ def grouped_bars(groups, series: dict, ylabel: str, title: str, path, logy=True)
     ax.set_title(title, fontsize=10)
     fig.tight_layout()
     return _save(fig, path)
+
+
+@functools.singledispatch
+def render(figure: document.Figure, path) -> Path:
+    """Draw a figure spec of :mod:`jaxdelay.document` into ``path`` (PNG)."""
+    raise TypeError(f"no renderer for figure spec {type(figure).__name__}")
+
+
+@render.register
+def _(figure: document.JointPanels, path) -> Path:
+    return joint_panels(
+        figure.ts, figure.series, figure.joint_types, figure.title, path, figure.reference
+    )
+
+
+@render.register
+def _(figure: document.Curves, path) -> Path:
+    return curves(
+        figure.x,
+        figure.series,
+        figure.xlabel,
+        figure.ylabel,
+        figure.title,
+        path,
+        logx=figure.logx,
+        logy=figure.logy,
+        vlines=figure.vlines,
+    )
+
+
+@render.register
+def _(figure: document.TauChart, path) -> Path:
+    return tau_chart_plot(
+        figure.taus, figure.series, figure.title, path, figure.critical, figure.logx
+    )
+
+
+@render.register
+def _(figure: document.Theorem1Chart, path) -> Path:
+    return theorem1_chart_plot(figure.taus, figure.abscissa, figure.horizon, figure.title, path)

@@ -1,8 +1,8 @@
-"""A report that grows by sections: each compares printed numbers with computed ones.
+"""A report that grows by sections (:mod:`jaxdelay.document`), rendered to Markdown and JSON.
 
-A :class:`Section` holds prose, comparison rows (printed beside computed, with a status and the
-reason when they differ), free-form tables and figure paths. A :class:`Report` renders its
-sections to Markdown and JSON; later parts of the project add sections, never change old ones.
+A :class:`Report` collects sections; writing it draws their figure specs into ``figures/``,
+saves their arrays (``.npz``) and rewrites ``report.md`` and ``report.json`` atomically, so an
+interrupted run keeps every finished section.
 """
 
 from __future__ import annotations
@@ -11,78 +11,16 @@ import dataclasses
 import math
 from pathlib import Path
 
-from jaxdelay.io import write_json_atomic, write_text_atomic
+import numpy as np
 
-REPRODUCED = "reproduced"
-DIFFERS = "differs"
-NOT_PRINTED = "not printed"
-
-
-@dataclasses.dataclass
-class Row:
-    """One printed-vs-computed comparison.
-
-    ``status`` is ``reproduced`` when |computed/printed - 1| <= rtol, else ``differs`` (with
-    ``note`` saying why); ``not printed`` rows give computed values the paper does not state.
-    """
-
-    quantity: str
-    printed: float | None
-    computed: float
-    unit: str = ""
-    note: str = ""
-    rtol: float = 5e-3
-    status: str = dataclasses.field(init=False)
-
-    def __post_init__(self):
-        self.computed = float(self.computed)
-        if self.printed is None:
-            self.status = NOT_PRINTED
-        else:
-            self.printed = float(self.printed)
-            self.status = REPRODUCED if _close(self.computed, self.printed, self.rtol) else DIFFERS
-
-    @property
-    def ratio(self) -> float | None:
-        """computed / printed (None when not printed or printed is 0)."""
-        if self.printed in (None, 0.0):
-            return None
-        return self.computed / self.printed
+from jaxdelay.app.plotting import render
+from jaxdelay.document import DIFFERS, NOT_PRINTED, REPRODUCED, Figure, Section
+from jaxdelay.io import write_json_atomic, write_npz_atomic, write_text_atomic
 
 
-def _close(a: float, b: float, rtol: float) -> bool:
-    if b == 0.0:
-        return abs(a) <= rtol
-    return math.isfinite(a) and abs(a / b - 1.0) <= rtol
-
-
-@dataclasses.dataclass
-class Table:
-    """A free-form table: a caption, column names and rows of cells."""
-
-    caption: str
-    columns: list[str]
-    rows: list[list]
-
-
-@dataclasses.dataclass
-class Section:
-    """One part of the report (e.g. actuators, gains, simulation, stability)."""
-
-    key: str
-    title: str
-    text: str = ""
-    rows: list[Row] = dataclasses.field(default_factory=list)
-    tables: list[Table] = dataclasses.field(default_factory=list)
-    figures: list[str] = dataclasses.field(default_factory=list)
-    findings: list[str] = dataclasses.field(default_factory=list)
-
-    def counts(self) -> dict[str, int]:
-        """Number of rows per status."""
-        out: dict[str, int] = {}
-        for r in self.rows:
-            out[r.status] = out.get(r.status, 0) + 1
-        return out
+def figure_path(figure: Figure | str) -> str:
+    """Where a section's figure lies, relative to the output directory."""
+    return figure if isinstance(figure, str) else f"figures/{figure.filename}"
 
 
 @dataclasses.dataclass
@@ -94,6 +32,8 @@ class Report:
     preamble: str = ""
     #: start with the table of reproduced / differing rows per section
     summary: bool = True
+    #: files (figures, arrays) already written by :meth:`write`, relative to its directory
+    _written: set = dataclasses.field(default_factory=set, repr=False)
 
     def add(self, section: Section) -> None:
         if any(s.key == section.key for s in self.sections):
@@ -112,7 +52,8 @@ class Report:
                     "findings": s.findings,
                     "rows": [dict(dataclasses.asdict(r), ratio=r.ratio) for r in s.rows],
                     "tables": [dataclasses.asdict(t) for t in s.tables],
-                    "figures": s.figures,
+                    "figures": [figure_path(f) for f in s.figures],
+                    "arrays": sorted(s.arrays),
                 }
                 for s in self.sections
             ],
@@ -157,12 +98,22 @@ class Report:
                 out += ["| " + " | ".join(_cell(c) for c in row) + " |" for row in t.rows]
                 out.append("")
             for fig in s.figures:
-                out += [f"![{Path(fig).stem}]({fig})", ""]
+                out += [f"![{Path(figure_path(fig)).stem}]({figure_path(fig)})", ""]
         return "\n".join(out)
 
     def write(self, out_dir) -> tuple[Path, Path]:
-        """Write ``report.md`` and ``report.json`` into ``out_dir`` atomically."""
+        """Draw the sections' figures, save their arrays, and write ``report.md`` and
+        ``report.json`` into ``out_dir`` atomically (each file once per report)."""
         out_dir = Path(out_dir)
+        for s in self.sections:
+            for fig in s.figures:
+                if isinstance(fig, Figure) and figure_path(fig) not in self._written:
+                    render(fig, out_dir / figure_path(fig))
+                    self._written.add(figure_path(fig))
+            for name, arrays in s.arrays.items():
+                if name not in self._written:
+                    write_npz_atomic(out_dir / name, {k: np.asarray(v) for k, v in arrays.items()})
+                    self._written.add(name)
         md = write_text_atomic(out_dir / "report.md", self.to_markdown())
         js = write_json_atomic(out_dir / "report.json", self.to_dict())
         return md, js

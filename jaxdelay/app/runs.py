@@ -31,14 +31,16 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxdelay import plotting
-from jaxdelay.config import ConfigError, dumps
+from jaxdelay.app import plotting
+from jaxdelay.app.config import ConfigError, dumps
+from jaxdelay.app.report import Report
 from jaxdelay.design import LOSS_TERMS, PDDesign, formula_gains, learn_pd_gains, pd_design
+from jaxdelay.document import Section, Table
 from jaxdelay.io import check_output_dir, write_json_atomic, write_npz_atomic, write_text_atomic
-from jaxdelay.model.presets import PAPER_Q0, paper_plant
 from jaxdelay.paper.fts_table import design_loops, fts_comparison
+from jaxdelay.paper.printed import PAPER_Q0
 from jaxdelay.paper.references import AMPLITUDE, HORIZON, paper_reference
-from jaxdelay.report import Report, Section, Table
+from jaxdelay.paper.robot import paper_plant
 from jaxdelay.sweep import critical_delays, delay_sweep, gain_map, reoptimize_per_delay
 
 __all__ = ["RunDir", "run_compare", "run_optimize", "run_sweep"]
@@ -854,11 +856,11 @@ def run_compare(config: dict, out) -> dict:
         )
     sec.tables.append(_loop_table(per_ref[next(iter(per_ref))]))
     fts_tab, fts_fig, fts_notes, metrics["fts"] = fts_comparison(
-        design_loops(train, sets), p["tau"], fig_dir / "fts_growth.png"
+        design_loops(train, sets), p["tau"], "fts_growth.png"
     )
     sec.tables.append(fts_tab)
     sec.findings += fts_notes
-    sec.figures += [str(f.relative_to(run.path)) for f in [*figs, fts_fig]]
+    sec.figures += [str(f.relative_to(run.path)) for f in figs] + [fts_fig]
     report = Report("jaxdelay compare", summary=False)
     report.add(sec)
     arrays = {

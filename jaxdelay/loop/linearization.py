@@ -16,7 +16,7 @@ hand per robot or controller.
 The paper obtains eq. (12) by a Taylor expansion of eq. (10) "around the nominal point" with the
 deviation ``q(t) - q(t - tau)``; the matrices here are the exact Jacobians of the model the
 library simulates (the nonlinear coupling of eq. 11 included), so they can be compared with the
-printed ones (:func:`jaxdelay.stability.paper_matrices`) entry by entry.
+printed ones (:func:`jaxdelay.paper.paper_matrices`) entry by entry.
 
 **The nominal point** (``at``). By default (``at="equilibrium"``) the reference is held at its
 value q_r(t) (velocity and acceleration zero) and the loop's true equilibrium y* is found by
@@ -38,7 +38,7 @@ function theorem, dy*/dp = -(A_L0 + A_L1)^{-1} dG/dp (one Newton step with a sto
 Jacobian from the converged point), so ``jax.grad`` of a stability metric sees the equilibrium
 move with the gains.
 
-**Module name.** This module is ``jaxdelay.linearization``; the package exports the function
+**Module name.** This module is ``jaxdelay.loop.linearization``; the package exports the function
 as ``jaxdelay.linearize`` (a module of that name would be shadowed by the function).
 """
 
@@ -51,7 +51,7 @@ import jax
 import jax.numpy as jnp
 from jax import Array
 
-from jaxdelay.closed_loop import ClosedLoop
+from jaxdelay.loop.closed_loop import ClosedLoop
 from jaxdelay.model.plant import join_state
 from jaxdelay.reference.base import AbstractReference
 
