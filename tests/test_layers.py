@@ -20,8 +20,6 @@ LAYERS = {
     "stability": 6,
     "optimize": 7,
     "design": 8,
-    "objectives": 8,  # until the design package holds them
-    "sweep": 8,
     "document": 9,
     "paper": 10,
     "app": 11,
