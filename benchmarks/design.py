@@ -28,13 +28,13 @@ import numpy as np
 
 import jaxdelay as jd
 from jaxdelay.design import formula_gains, learn_pd_gains, pd_design, with_max_delay
+from jaxdelay.design.sweep import delay_sweep
 from jaxdelay.paper.references import AMPLITUDE, paper_reference
-from jaxdelay.sweep import delay_sweep
 
 
 def problem(t1=2.0, dt=0.004, max_delay=0.2):
     plant = jd.paper_plant()
-    q0 = jnp.asarray(jd.model.PAPER_Q0)
+    q0 = jnp.asarray(jd.paper.PAPER_Q0)
     design = pd_design(
         plant, paper_reference("step", plant, q0), 0.2, t1, dt, AMPLITUDE, max_delay=max_delay
     )

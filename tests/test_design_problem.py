@@ -15,7 +15,8 @@ from jaxdelay.control import (
     DelayedPID,
     GravityCompensation,
 )
-from jaxdelay.model import DCMotors, OpenChain, Plant, paper_motors
+from jaxdelay.model import DCMotors, OpenChain, Plant
+from jaxdelay.paper import paper_motors
 from jaxdelay.reference import JointStep
 from jaxdelay.stability import state_weight
 

@@ -20,7 +20,8 @@ from jaxdelay.optimize import minimize_scan
 from jaxdelay.reference import JointStep
 
 SLIDE = """
-from jaxdelay.model import DCMotors, OpenChain, Plant, paper_motors
+from jaxdelay.model import DCMotors, OpenChain, Plant
+from jaxdelay.paper import paper_motors
 chain = OpenChain("P", axes=[[1, 0, 0]], link_vectors=[[0.1, 0, 0]], com=[[0.05, 0, 0]],
                   masses=[0.5], gravity=(0, 0, 0))
 m = paper_motors()

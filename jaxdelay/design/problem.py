@@ -24,7 +24,6 @@ import jax.numpy as jnp
 import numpy as np
 from jax import Array
 
-from jaxdelay.closed_loop import ClosedLoop, Simulation, simulate
 from jaxdelay.control.base import AbstractController
 from jaxdelay.design.metrics import DesignMetrics
 from jaxdelay.design.terms import (
@@ -38,7 +37,8 @@ from jaxdelay.design.terms import (
     VoltageExcess,
     check_degree,
 )
-from jaxdelay.linearization import Linearization, linearize
+from jaxdelay.loop.closed_loop import ClosedLoop, Simulation, simulate
+from jaxdelay.loop.linearization import Linearization, linearize
 from jaxdelay.model.plant import Plant, join_state
 from jaxdelay.reference.base import AbstractReference
 from jaxdelay.stability import spectral_abscissa

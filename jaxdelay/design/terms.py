@@ -45,9 +45,9 @@ import jax.numpy as jnp
 import numpy as np
 from jax import Array
 
-from jaxdelay.closed_loop import Simulation
 from jaxdelay.design.objectives import control_effort, tracking_error, voltage_excess
-from jaxdelay.linearization import Linearization
+from jaxdelay.loop.closed_loop import Simulation
+from jaxdelay.loop.linearization import Linearization
 from jaxdelay.stability import fts, fts_hinge, spectral_abscissa, theorem1
 from jaxdelay.stability.validate import check_delay, check_positive
 
