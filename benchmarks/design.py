@@ -95,6 +95,8 @@ def sweep_throughput(design, gains, num):
     long = with_max_delay(design, 0.4)
     _, t_compile = c.timed(lambda: delay_sweep(long, gains, taus))
     t_vmap = c.best_time(lambda: delay_sweep(long, gains, taus), repeats=2)
+    # a new size in the same power-of-two bucket reuses the compilation
+    _, t_new_size = c.timed(lambda: delay_sweep(long, gains, taus[: num - 3]))
     one = jax.jit(lambda tau: long.with_delay(tau).metrics(gains))
     c.block(one(0.1))
 
@@ -109,6 +111,7 @@ def sweep_throughput(design, gains, num):
         "speedup": t_serial / t_vmap,
         "delays_per_s_vmapped": num / t_vmap,
         "vmapped_compile_s": t_compile,
+        "new_size_same_bucket_s": t_new_size,
     }
 
 
@@ -176,9 +179,25 @@ def main(argv=None):
         "gradient of the tracking loss (10 gains) vs central finite differences",
     )
     c.print_table(
-        ["delays", "vmapped [s]", "serial [s]", "speedup", "delays/s"],
         [
-            [s["delays"], s["vmapped_s"], s["serial_s"], s["speedup"], s["delays_per_s_vmapped"]]
+            "delays",
+            "compile + run [s]",
+            "vmapped [s]",
+            "delays - 3 [s]",
+            "serial [s]",
+            "speedup",
+            "delays/s",
+        ],
+        [
+            [
+                s["delays"],
+                s["vmapped_compile_s"],
+                s["vmapped_s"],
+                s["new_size_same_bucket_s"],
+                s["serial_s"],
+                s["speedup"],
+                s["delays_per_s_vmapped"],
+            ]
             for s in sweeps
         ],
         "delay sweep: one vmapped call vs a loop of jitted single-delay calls",

@@ -41,7 +41,13 @@ from jaxdelay.design.pd import (
     with_max_delay,
 )
 from jaxdelay.design.problem import FIXED_STEP_METHODS, DesignProblem
-from jaxdelay.design.sweep import critical_delays, delay_sweep, gain_map, reoptimize_per_delay
+from jaxdelay.design.sweep import (
+    DelaySweep,
+    critical_delays,
+    delay_sweep,
+    gain_map,
+    reoptimize_per_delay,
+)
 from jaxdelay.design.terms import (
     AbscissaHinge,
     AbstractLinearizationTerm,
@@ -64,6 +70,7 @@ __all__ = [
     "AbstractParametrization",
     "AbstractSimulationTerm",
     "AbstractTerm",
+    "DelaySweep",
     "DerivativeTime",
     "DesignMetrics",
     "DesignProblem",
