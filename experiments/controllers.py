@@ -11,6 +11,8 @@ log Ki for the PID), with the same budget:
 * PID on the voltages: ``DelayedPID``;
 * the paper's delayed computed torque (eqs. 17 + 20, exact model): ``DelayedComputedTorque``.
 
+The computed torque is learned a second time with a stability term as well (the spectral
+abscissa at tau pushed below -0.1 1/s, :data:`STABILITY`): its tracking-only optimum is unstable.
 Each learned law, its start and the eq. (19) PD are then evaluated at dt = 1 ms: the tracking ISE
 on the step at tau = 0.2 s and at tau = 0 (the delay's effect on the same gains), the spectral
 abscissa at 0.2 s and the critical delay of the loop linearised at its equilibrium (eigenvalue
@@ -62,6 +64,11 @@ def starts(plant, bandwidth: float = 5.0, td: float = 0.1) -> dict:
     }
 
 
+#: the stability term of the "+ stability" designs: the spectral abscissa at tau pushed below
+#: -0.1 1/s (tracking alone is blind to a slow instability beyond its 2 s horizon)
+STABILITY = jdd.AbscissaHinge(target=0.1, weight=1.0)
+
+
 @eqx.filter_jit
 def _metrics(problem, controller):
     # one compile per controller type: the delay is a leaf of the problem
@@ -91,11 +98,16 @@ def main(argv=None):
 
     Kp19, Kv19 = (jdd.formula_gains(plant, q0, 100.0)[k] for k in ("Kp", "Kv"))
     rows = {"eq. (19) PD, omega0 = 100 rad/s": DelayedPD(Kp19, Kv19)}
+    stable_train = jdd.DesignProblem(plant, reference, TAU, 2.0, 4e-3, (*tracking, STABILITY))
+    designs = [(name, name, start, param, train) for name, (start, param) in starts(plant).items()]
+    ct_start, ct_param = starts(plant)["computed torque"]
+    designs.append(("computed torque + stability", "computed torque", ct_start, ct_param,
+                    stable_train))  # fmt: skip
     training = {}
-    for name, (start, param) in starts(plant).items():
+    for name, law, start, param, problem in designs:
         t0 = time.perf_counter()
         res = jdd.learn(
-            train,
+            problem,
             start,
             param,
             learning_rate=0.3,
@@ -116,7 +128,7 @@ def main(argv=None):
             f"({res.stopped}, {training[name]['seconds']:.0f} s)",
             flush=True,
         )
-        rows[f"{name}, start (5 rad/s)"] = start
+        rows[f"{law}, start (5 rad/s)"] = start
         rows[f"{name}, learned"] = res.params
 
     names = list(rows)
