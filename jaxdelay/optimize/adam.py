@@ -81,7 +81,7 @@ def minimize(
     rtol: float = 1e-4,
     checkpoint: str | os.PathLike | None = None,
     checkpoint_every: int = 10,
-    progress: bool = True,
+    progress: bool = False,
 ) -> OptimizeResult:
     """Minimise ``loss(params)`` over positive ``params`` with optax (adam by default).
 
@@ -94,7 +94,8 @@ def minimize(
         patience, rtol: stop when the best loss has not improved by a relative ``rtol`` for
             ``patience`` steps.
         checkpoint: file to write (atomically) and to resume from.
-        progress: print a progress line to stderr.
+        progress: print a progress line to stderr (off by default: a library function has no
+            side effects unless asked; the command line turns it on).
     """
     if max_steps < 1:
         raise ValueError(f"max_steps must be >= 1; got {max_steps}")
