@@ -27,8 +27,8 @@ import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
 import jaxdelay as jd  # noqa: E402
+from jaxdelay.app.commands.common import Problem  # noqa: E402
 from jaxdelay.app.config import resolve  # noqa: E402
-from jaxdelay.app.runs import _design  # noqa: E402
 from jaxdelay.design import FTS_BANDWIDTH, formula_gains  # noqa: E402
 from jaxdelay.paper.fts_table import LEARNED_PD, horizon_upper_bound  # noqa: E402
 from jaxdelay.stability import fts, state_weight  # noqa: E402
@@ -41,11 +41,12 @@ def main(argv=None):
     parser.add_argument("--config", default=str(Path(__file__).parent / "fts_design.toml"))
     args = parser.parse_args(argv)
     config = resolve(args.config)
-    plant, q0 = jd.paper_plant(), jnp.asarray(jd.paper.PAPER_Q0)
-    design = _design(config, plant, q0, "step", dt=config["problem"]["eval_dt"])
+    problem = Problem.of(config)
+    plant, q0 = problem.robot.plant, problem.robot.q0
+    design = problem.design("step", dt=config.problem.eval_dt)
     run = np.load(Path(args.learned) / "stages" / "optimize.npz")
     sets = {
-        "eq. (19)": formula_gains(plant, q0, config["problem"]["omega0"]),
+        "eq. (19)": formula_gains(plant, q0, config.problem.omega0),
         "learned, tracking only": {k: jnp.asarray(v) for k, v in LEARNED_PD.items()},
         "learned, tracking + FTS": {"Kp": jnp.asarray(run["Kp"]), "Kv": jnp.asarray(run["Kv"])},
     }
@@ -54,8 +55,8 @@ def main(argv=None):
         design, {k: jnp.stack([g[k] for g in sets.values()]) for k in ("Kp", "Kv")}
     )
     R = state_weight(design.scale, FTS_BANDWIDTH)
-    o = config["objective"]
-    ratio, T = o["beta"] / o["alpha"], o["fts_target"]
+    o = config.objective
+    ratio, T = o.beta / o.alpha, o.fts_target
     table = {}
     for i, (name, g) in enumerate(sets.items()):
         m = metrics(g)
@@ -65,8 +66,8 @@ def main(argv=None):
                 lin.A0,
                 lin.A1,
                 design.tau,
-                o["alpha"],
-                o["beta"],
+                o.alpha,
+                o.beta,
                 weight=R,
                 t_max=T,
                 n_times=51,

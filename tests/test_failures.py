@@ -21,7 +21,8 @@ import pytest
 
 from jaxdelay.app import cli
 from jaxdelay.app.config import ConfigError, parse_override, resolve
-from jaxdelay.app.runs import RunDir, RunDirError, _sweep_finding, _sweep_summary
+from jaxdelay.app.commands.common import sweep_finding, sweep_summary
+from jaxdelay.app.run_directory import RunDir, RunDirError
 from jaxdelay.io import OutputPathError, check_output_dir, write_json_atomic
 from jaxdelay.optimize import minimize
 from jaxdelay.solver import RESULTS, solve_dde
@@ -98,13 +99,11 @@ def _cli(*argv):
 
 def _run_dir_twice(first: dict, second: dict, command2="optimize"):
     def run(tmp):
-        cfg = resolve()
-        a = {s: dict(t) for s, t in cfg.items()}
-        b = {s: dict(t) for s, t in cfg.items()}
+        a = b = resolve()
         for (s, k), v in first.items():
-            a[s][k] = v
+            a = a.replace(s, **{k: v})
         for (s, k), v in second.items():
-            b[s][k] = v
+            b = b.replace(s, **{k: v})
         RunDir(tmp / "run", "optimize", a).release()
         return RunDir(tmp / "run", command2, b)
 
@@ -317,11 +316,11 @@ def test_sweep_summary_skips_failed_simulations():
         "abscissa": np.array([-1.0, -0.5, 0.5, np.nan, 2.0]),
         "theorem1_horizon": np.array([3.0, 2.0, 1.0, np.nan, 0.5]),
     }
-    m = _sweep_summary(taus, sw, 0.15)
+    m = sweep_summary(taus, sw, 0.15)
     assert (m["tracking_mean_min"], m["tracking_mean_max"]) == (2.0, 2.0)  # rows 0 and 1 only
     assert (m["abscissa_max"], m["theorem1_horizon_max"]) == (2.0, 3.0)
     assert m["failed_simulations"] == 3 and m["failed_delays"] == [0.2, 0.3, 0.4]
-    text = _sweep_finding("eq. (19)", m, 5)
+    text = sweep_finding("eq. (19)", m, 5)
     assert "nan" not in text and "over the 2 of 5 delays" in text and "3 failed" in text
 
 
@@ -405,14 +404,14 @@ def test_float32_is_announced(call):
 
 def test_a_run_that_fails_midway_frees_its_directory(tmp_path, monkeypatch):
     """In a long-lived process (a notebook), a failed run must not keep its directory locked."""
-    from jaxdelay.app import runs
+    from jaxdelay.app.commands import optimize
 
     def fail(*args):
         raise RuntimeError("boom")
 
-    monkeypatch.setattr(runs, "formula_gains", fail)  # called right after the claim
+    monkeypatch.setattr(optimize, "compute", fail)  # called right after the claim
     with pytest.raises(RuntimeError, match="boom"):
-        runs.run_optimize(resolve(), tmp_path / "run")
+        optimize.run(resolve(), tmp_path / "run")
     assert (tmp_path / "run" / "config.toml").exists()
     assert not (tmp_path / "run" / ".lock").exists()
     RunDir(tmp_path / "run", "optimize", resolve()).release()  # the rerun may claim it

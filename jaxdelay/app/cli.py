@@ -26,32 +26,7 @@ def _reproduce(args) -> int:
     return 0
 
 
-def _stability(args) -> int:
-    from jaxdelay.app.report import Report
-    from jaxdelay.paper.model_stability_section import CONTROLLERS, model_stability_section
-    from jaxdelay.paper.printed import PAPER_Q0
-    from jaxdelay.paper.robot import paper_plant
-
-    check_output_dir(args.out)
-    if not (args.tau >= 0 and args.tau < float("inf")):
-        raise ValueError(f"--tau must be a finite delay >= 0 [s]; got {args.tau}")
-    names = None if args.controller is None else [args.controller]
-    if names is not None and args.controller not in CONTROLLERS:
-        raise ValueError(f"--controller must be one of {list(CONTROLLERS)}; got {args.controller}")
-    section = model_stability_section(
-        paper_plant(), PAPER_Q0, tau=args.tau, controllers=names, n_taus=args.n_taus
-    )
-    report = Report("jaxdelay stability report")
-    report.add(section)
-    md, js = report.write(args.out)
-    print(f"wrote {md} and {js}")
-    for f in section.findings:
-        print(f"  - {f}")
-    return 0
-
-
-def _design_run(args) -> int:
-    from jaxdelay.app import runs
+def _config(args):
     from jaxdelay.app.config import parse_override, resolve
 
     overrides = [parse_override(o) for o in args.set]
@@ -59,9 +34,30 @@ def _design_run(args) -> int:
         value = getattr(args, flag)
         if value is not None:
             overrides.append((section, key, value))
-    config = resolve(args.config, overrides)
+    return resolve(args.config, overrides)
+
+
+def _stability(args) -> int:
+    from jaxdelay.app.commands import stability
+
     check_output_dir(args.out)
-    metrics = getattr(runs, f"run_{args.command}")(config, args.out)
+    if args.tau is not None and not (args.tau >= 0 and args.tau < float("inf")):
+        raise ValueError(f"--tau must be a finite delay >= 0 [s]; got {args.tau}")
+    config = _config(args)
+    names = None if args.controller is None else [args.controller]
+    report = stability.run(config, args.out, controllers=names, n_taus=args.n_taus)
+    print(f"wrote {args.out}/report.md and report.json")
+    for f in report.sections[0].findings:
+        print(f"  - {f}")
+    return 0
+
+
+def _design_run(args) -> int:
+    from jaxdelay.app.commands import COMMANDS
+
+    config = _config(args)
+    check_output_dir(args.out)
+    metrics = COMMANDS[args.command].run(config, args.out)
     print(f"wrote {args.out}/report.md, metrics.json, arrays.npz and figures/")
     if args.command == "compare":
         for ref, r in metrics["tracking_ratio_learned_over_formula"].items():
@@ -74,12 +70,14 @@ _SHORTCUTS = {
     "optimize": [("tau", "problem", "tau"), ("steps", "optimize", "steps")],
     "compare": [("tau", "problem", "tau"), ("steps", "optimize", "steps")],
     "sweep": [("tau", "problem", "tau"), ("num", "sweep", "num")],
+    "stability": [("tau", "problem", "tau")],
 }
 
 _DESIGN_HELP = {
     "optimize": (
         "learn Kp, Kv by gradient descent through the delayed loop",
-        "Learn the delayed PD gains Kp, Kv (eq. 18) of the paper's robot at problem.tau by adam "
+        "Learn the delayed PD gains Kp, Kv (eq. 18) of the configured robot ([robot]: the paper's "
+        "by default, or a URDF with its motors) at problem.tau by adam "
         "through the simulated loop (loss: [objective] weights), starting from the eq. (19) "
         "gains, and compare both gain sets on every metric. Resumes from DIR/optimizer.ckpt.",
     ),
@@ -99,6 +97,20 @@ _DESIGN_HELP = {
 }
 
 
+def _add_config_flags(cmd):
+    cmd.add_argument(
+        "--config", metavar="FILE", help="TOML configuration, [robot] included (see experiments/)"
+    )
+    cmd.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="SECTION.KEY=VALUE",
+        help="override one configuration key (repeatable), e.g. --set objective.effort=0.1 or "
+        "--set robot.motors.N_v=100",
+    )
+
+
 def _add_design_command(sub, name: str):
     short, long = _DESIGN_HELP[name]
     cmd = sub.add_parser(
@@ -108,15 +120,8 @@ def _add_design_command(sub, name: str):
         "DIR/config.toml (resolved), metrics.json, arrays.npz, figures/, report.md, stages/. A "
         "rerun with the same configuration and DIR resumes.",
     )
-    cmd.add_argument("--config", metavar="FILE", help="TOML configuration (see experiments/)")
     cmd.add_argument("--out", required=True, metavar="DIR", help="output directory of this run")
-    cmd.add_argument(
-        "--set",
-        action="append",
-        default=[],
-        metavar="SECTION.KEY=VALUE",
-        help="override one configuration key (repeatable), e.g. --set objective.effort=0.1",
-    )
+    _add_config_flags(cmd)
     cmd.add_argument("--tau", type=float, help="delay [s] (problem.tau)")
     if name == "sweep":
         cmd.add_argument("--num", type=int, help="number of delays (sweep.num)")
@@ -151,8 +156,9 @@ def build_parser() -> argparse.ArgumentParser:
     rep.set_defaults(func=_reproduce)
     stab = sub.add_parser(
         "stability",
-        help="linearise the paper's robot under a controller and analyse eq. (21)",
-        description="Linearise the paper's robot (Tables 1-2, at rest on q0) under the delayed "
+        help="linearise the configured robot under a controller and analyse eq. (21)",
+        description="Linearise the configured robot ([robot] of --config: the paper's, Tables "
+        "1-2, by default, or a URDF with its motors; at rest on q0) under the delayed "
         "PD with eq. (19) gains, the PID or the delayed computed torque (eqs. 12-13 by "
         "autodiff); report the spectral abscissa and rightmost roots at TAU, the critical "
         "delay, Theorem 1 and a tau chart. Writes DIR/report.md, DIR/report.json and "
@@ -161,8 +167,9 @@ def build_parser() -> argparse.ArgumentParser:
     stab.add_argument(
         "--out", default="results", metavar="DIR", help="output directory (default: results)"
     )
+    _add_config_flags(stab)
     stab.add_argument(
-        "--tau", type=float, default=0.2, help="delay to examine [s], >= 0 (default: 0.2)"
+        "--tau", type=float, default=None, help="delay to examine [s], >= 0 (problem.tau: 0.2)"
     )
     stab.add_argument(
         "--controller",
@@ -208,13 +215,13 @@ def _interrupted(args, hard_exit: bool) -> int:
     """Ctrl-C: one line, the finished files kept (each was written atomically), exit code 130."""
     kept = (
         f"the finished stages in {args.out}/stages are kept; the same command resumes"
-        if args.command in _SHORTCUTS
+        if args.command in ("optimize", "sweep", "compare")
         else "files already written are complete"
     )
     print(f"\njaxdelay {args.command}: interrupted (Ctrl-C); {kept}", file=sys.stderr)
-    runs = sys.modules.get("jaxdelay.app.runs")
-    if runs is not None:
-        runs.release_locks()
+    run_directory = sys.modules.get("jaxdelay.app.run_directory")
+    if run_directory is not None:
+        run_directory.release_locks()
     if hard_exit:  # the console script: skip the interpreter's teardown, which once crashed
         sys.stdout.flush()  # (SIGSEGV) when the interrupt came during XLA's first compile
         sys.stderr.flush()

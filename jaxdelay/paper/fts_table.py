@@ -90,16 +90,18 @@ def fts_comparison(
     N: int = 24,
     t_max: float = 10.0,
     n_times: int = 201,
+    amplitude=AMPLITUDE,
 ) -> tuple[Table, Curves, list[str], dict]:
     """Theorem 1 vs exact FTS for ``loops = {label: (A0, A1, controller_states)}`` at ``tau``.
 
     Returns ``(table, figure spec (file ``figure_name``), findings, metrics)``;
     ``metrics[label]`` holds the numbers of each row (JSON-ready). Cost: four
-    :func:`~jaxdelay.stability.fts` grids per loop (two weights, N and 2N).
+    :func:`~jaxdelay.stability.fts` grids per loop (two weights, N and 2N). ``amplitude``:
+    the joint amplitudes of the robot weight (default the paper robot's).
     """
     rows, growth, findings, metrics = [], {}, [], {}
     for label, (A0, A1, nz) in loops.items():
-        R = state_weight(AMPLITUDE, BANDWIDTH, controller_states=nz)
+        R = state_weight(amplitude, BANDWIDTH, controller_states=nz)
         weights = {"identity": None, "robot": R}
         metrics[label] = []
         for wname, w in weights.items():

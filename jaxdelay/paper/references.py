@@ -36,10 +36,11 @@ HORIZON = {
 }
 
 
-def paper_reference(name: str, plant: Plant, q0):
-    """The reference ``name`` (see the module table) for ``plant`` starting at ``q0``."""
+def paper_reference(name: str, plant: Plant, q0, amplitude=AMPLITUDE):
+    """The reference ``name`` (see the module table) for ``plant`` starting at ``q0``, with joint
+    amplitudes ``amplitude`` ``(n,)`` [m / rad] (default the paper robot's; any robot's else)."""
     q0 = jnp.asarray(q0, float)
-    amp = jnp.asarray(AMPLITUDE)
+    amp = jnp.asarray(amplitude, float)
     if name == "step":
         return JointStep(q0, q0 + amp, 0.1)
     if name == "sinusoid":

@@ -1,0 +1,278 @@
+"""Pieces the commands share: the design problem of a configuration, the learning and evaluation
+stages, gain sets by name, and the tables every report has."""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from jaxdelay.app.config import Config, ConfigError
+from jaxdelay.app.robot import Robot, build_robot
+from jaxdelay.app.run_directory import RunDir, log
+from jaxdelay.design import LOSS_TERMS, PDDesign, formula_gains, learn_pd_gains, pd_design
+from jaxdelay.document import Table
+from jaxdelay.paper.references import HORIZON, paper_reference
+from jaxdelay.sweep import delay_sweep
+
+#: per-joint metrics of :meth:`PDDesign.metrics` ((n,) each) and loop-wide ones (scalars)
+PER_JOINT = ("tracking", "effort", "voltage")
+LOOP_WIDE = ("abscissa", "theorem1_lambda_max", "theorem1_margin", "theorem1_horizon")
+#: the names of the two gain sets every command compares
+FORMULA, LEARNED = "eq. (19)", "learned"
+
+
+@dataclass(frozen=True, eq=False)
+class Problem:
+    """A configuration with its robot built (and checked) before any output is written."""
+
+    config: Config
+    robot: Robot
+
+    @classmethod
+    def of(cls, config: Config) -> Problem:
+        return cls(config, build_robot(config.robot))
+
+    def reference(self, name: str):
+        return paper_reference(name, self.robot.plant, self.robot.q0, self.robot.amplitude)
+
+    def design(self, reference: str, t1=None, dt=None, max_delay=None) -> PDDesign:
+        """The :class:`PDDesign` of ``[problem]`` and ``[objective]`` on ``reference``."""
+        p, o = self.config.problem, self.config.objective
+        return pd_design(
+            self.robot.plant,
+            self.reference(reference),
+            p.tau,
+            p.t1 if t1 is None else t1,
+            p.dt if dt is None else dt,
+            self.robot.amplitude,
+            weights={t: getattr(o, t) for t in LOSS_TERMS},
+            u_scale=o.u_scale,
+            u_max=o.u_max,
+            alpha=o.alpha,
+            beta=o.beta,
+            t_final=o.t_final,
+            abscissa_target=o.abscissa_target,
+            N=o.N,
+            max_delay=max_delay,
+            fts_target=o.fts_target,
+        )
+
+    def formula_gains(self) -> dict:
+        return formula_gains(self.robot.plant, self.robot.q0, self.config.problem.omega0)
+
+    def start_gains(self, formula: dict) -> dict:
+        """The optimiser's start: eq. (19)'s Kp with Kv = td_init Kp (eq. 19's Kv is 0)."""
+        return {"Kp": formula["Kp"], "Kv": self.config.optimize.td_init * formula["Kp"]}
+
+
+def learn(run: RunDir, problem: Problem, design: PDDesign, formula: dict) -> dict:
+    """The optimisation stage: learned gains, loss history, wall time (resumable)."""
+    o = problem.config.optimize
+
+    def compute():
+        log(f"optimising Kp, Kv at tau = {float(design.tau)} s (adam, {o.steps} steps max)")
+        res = learn_pd_gains(
+            design,
+            problem.start_gains(formula),
+            learning_rate=o.learning_rate,
+            max_steps=o.steps,
+            patience=o.patience,
+            rtol=o.rtol,
+            clip_norm=o.clip_norm,
+            parametrization=o.parametrization,
+            checkpoint=run.path / "optimizer.ckpt",
+            checkpoint_every=o.checkpoint_every,
+            progress=True,
+        )
+        return {
+            "Kp": res.params["Kp"],
+            "Kv": res.params["Kv"],
+            "losses": res.losses,
+            "best_loss": res.best_loss,
+            "steps": res.steps,
+            "stopped": res.stopped,
+            "seconds": res.seconds,  # summed over the sessions of a resumed run
+        }
+
+    return run.stage("optimize", compute)
+
+
+def gains_of(stage) -> dict:
+    return {"Kp": jnp.asarray(stage["Kp"]), "Kv": jnp.asarray(stage["Kv"])}
+
+
+def stack(gain_sets: dict[str, dict]) -> dict:
+    return {k: jnp.stack([g[k] for g in gain_sets.values()]) for k in ("Kp", "Kv")}
+
+
+def by_name(batched: dict, names) -> dict[str, dict]:
+    """Arrays batched over gain sets (leading axis) -> ``{name: {key: array}}``."""
+    return {s: {k: np.asarray(v[i]) for k, v in batched.items()} for i, s in enumerate(names)}
+
+
+def flatten_by_name(by_set: dict[str, dict], prefix: str = "") -> dict:
+    """``{name: {key: array}}`` -> ``{"prefix/name/key": array}`` (for arrays.npz)."""
+    return {f"{prefix}{s}/{k}": v for s, m in by_set.items() for k, v in m.items()}
+
+
+def unflatten_by_name(flat: dict, names, prefix: str = "") -> dict[str, dict]:
+    """Inverse of :func:`flatten_by_name` (a stage file holds the flat form)."""
+    out = {s: {} for s in names}
+    for key, v in flat.items():
+        s, _, k = key.removeprefix(prefix).rpartition("/")
+        out[s][k] = v
+    return out
+
+
+@eqx.filter_jit
+def _metrics_of_sets(design: PDDesign, gains: dict, dt: float) -> dict:
+    # module level: a second call with the same shapes reuses the compiled function
+    return jax.vmap(lambda g: design.metrics(g, dt, trajectory=True))(gains)
+
+
+def evaluate(design: PDDesign, gain_sets: dict[str, dict], dt: float) -> dict:
+    """Every metric of each gain set (vmapped), with the joint trajectories, flat by name."""
+    return flatten_by_name(by_name(_metrics_of_sets(design, stack(gain_sets), dt), gain_sets))
+
+
+def json_gains(g) -> dict:
+    return {k: np.asarray(v, float).tolist() for k, v in g.items()}
+
+
+def optimizer_summary(learned: dict) -> dict:
+    return {
+        "steps": int(learned["steps"]),
+        "stopped": str(learned["stopped"]),
+        "seconds": float(learned["seconds"]),
+        "initial_loss": float(learned["losses"][0]),
+        "best_loss": float(learned["best_loss"]),
+    }
+
+
+def training_finding(opt: dict, reference: str) -> str:
+    return (
+        f"Training on '{reference}': loss {opt['initial_loss']:.4g} -> {opt['best_loss']:.4g} "
+        f"in {opt['steps']} adam steps ({opt['stopped']}, {opt['seconds']:.1f} s)."
+    )
+
+
+def step_check(config: Config, design: PDDesign, metrics: dict | None, reference: str) -> str:
+    """A sentence comparing the training loss (step ``dt``) with the evaluation (``eval_dt``)."""
+    o, p = config.objective, config.problem
+    only_tracking = all(getattr(o, t) == 0 for t in LOSS_TERMS if t != "tracking")
+    if metrics is None or not only_tracking or HORIZON.get(reference) != design.t1:
+        return ""
+    ev = float(np.mean(metrics["tracking"])) * o.tracking
+    return (
+        f" Re-evaluated at dt = {p.eval_dt} s instead of {p.dt} s, the learned gains' loss "
+        f"is {ev:.4g}."
+    )
+
+
+def per_joint_table(caption, metrics_by_set: dict, joint_names) -> Table:
+    cols = ["metric", "gains", *joint_names, "mean"]
+    rows = []
+    for m in PER_JOINT:
+        for s, values in metrics_by_set.items():
+            v = np.asarray(values[m], float)
+            rows.append([m, s, *[float(x) for x in v], float(v.mean())])
+    return Table(caption, cols, rows)
+
+
+def loop_table(by_set: dict) -> Table:
+    return Table(
+        "Loop-wide stability of the linearised loop (spectral abscissa [1/s], Theorem 1)",
+        ["gains", *LOOP_WIDE],
+        [[s, *[float(m[k]) for k in LOOP_WIDE]] for s, m in by_set.items()],
+    )
+
+
+def learned_from(path: str, n: int) -> dict:
+    """The learned gains of a finished ``optimize`` or ``compare`` run directory (of n joints)."""
+    f = Path(path) / "stages" / "optimize.npz"
+    if not f.is_file():
+        raise ConfigError(
+            f"sweep.learned: {path!r} is not a finished `jaxdelay optimize` run directory (no {f})"
+        )
+    with np.load(f) as d:
+        gains = {"Kp": jnp.asarray(d["Kp"]), "Kv": jnp.asarray(d["Kv"])}
+    if gains["Kp"].shape != (n,):
+        raise ConfigError(
+            f"sweep.learned: the gains in {str(f)!r} are for {gains['Kp'].shape[0]} joints; this "
+            f"robot has {n} (a run of another robot?)"
+        )
+    return gains
+
+
+def chunked_sweep(run: RunDir, design, gains, taus, chunk: int, name: str) -> dict:
+    """:func:`jaxdelay.sweep.delay_sweep` in chunks of ``chunk`` delays, each a stage."""
+    parts = []
+    n_chunks = -(-len(taus) // chunk)
+    for c in range(n_chunks):
+        sl = taus[c * chunk : (c + 1) * chunk]
+
+        def compute(sl=sl, c=c):
+            t = time.perf_counter()
+            out = delay_sweep(design, gains, sl)
+            log(
+                f"  sweep {name}: chunk {c + 1}/{n_chunks} ({len(sl)} delays, "
+                f"{time.perf_counter() - t:.1f} s)"
+            )
+            return out
+
+        parts.append(run.stage(f"sweep_{name}_{c:03d}", compute))
+    return {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
+
+
+def slug(s: str) -> str:
+    """``"eq. (19)"`` -> ``"eq_19"``: a file-name-safe label."""
+    return "_".join("".join(ch if ch.isalnum() else " " for ch in s).split())
+
+
+def sweep_summary(taus, sw: dict, tau_c: float) -> dict:
+    """Summary of one gain set's sweep. The tracking range is taken over the delays whose
+    simulation finished only (a failed one has no meaningful error); the failed ones are counted
+    and listed. Stability figures (linearised loop, no simulation) skip non-finite values."""
+    stable = np.asarray(sw["stable"], bool)
+    failed = np.asarray(sw["failed"], bool)
+    first_unstable = taus[~stable][0] if (~stable).any() else np.inf
+    tracking = np.asarray(sw["tracking"], float).mean(axis=1)[~failed]
+    finite_max = lambda x: float(np.max(x[np.isfinite(x)])) if np.isfinite(x).any() else np.nan  # noqa: E731
+    return {
+        "critical_delay": tau_c,
+        "first_unstable_grid_delay": float(first_unstable),
+        "tracking_mean_min": float(np.min(tracking)) if tracking.size else np.nan,
+        "tracking_mean_max": float(np.max(tracking)) if tracking.size else np.nan,
+        "abscissa_max": finite_max(np.asarray(sw["abscissa"], float)),
+        "theorem1_horizon_max": finite_max(np.asarray(sw["theorem1_horizon"], float)),
+        "failed_simulations": int(np.sum(failed)),
+        "failed_delays": np.asarray(taus)[failed].tolist(),
+    }
+
+
+def sweep_finding(name: str, m: dict, num: int) -> str:
+    ok = num - m["failed_simulations"]
+    if ok:
+        ise = (
+            f"mean ISE {m['tracking_mean_min']:.4g} to {m['tracking_mean_max']:.4g} over the "
+            f"{ok} of {num} delays whose simulation finished"
+        )
+    else:
+        ise = f"no simulation of the {num} delays finished (no tracking error)"
+    failed = (
+        f"; {m['failed_simulations']} failed simulations (tau = "
+        f"{np.round(m['failed_delays'], 4).tolist()} s; rerun with a smaller dt)"
+        if m["failed_simulations"]
+        else "; no failed simulation"
+    )
+    return (
+        f"{name}: critical delay {m['critical_delay']:.4g} s (first unstable grid delay "
+        f"{m['first_unstable_grid_delay']:.4g} s); {ise}; Theorem 1 horizon at most "
+        f"{m['theorem1_horizon_max']:.3g} s{failed}."
+    )

@@ -1,0 +1,228 @@
+"""``jaxdelay compare``: the gains learned at ``problem.tau`` on ``problem.reference`` against
+eq. (19)'s on every metric, on each of ``compare.references`` and over a delay sweep.
+compute -> summarise -> render."""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from jaxdelay.app import plotting
+from jaxdelay.app.commands.common import (
+    FORMULA,
+    LEARNED,
+    LOOP_WIDE,
+    PER_JOINT,
+    Problem,
+    chunked_sweep,
+    evaluate,
+    gains_of,
+    json_gains,
+    learn,
+    loop_table,
+    optimizer_summary,
+    per_joint_table,
+    slug,
+    stack,
+    step_check,
+    sweep_summary,
+    training_finding,
+    unflatten_by_name,
+)
+from jaxdelay.app.config import Config
+from jaxdelay.app.report import Report
+from jaxdelay.app.run_directory import RunDir, log, releasing
+from jaxdelay.design import PDDesign
+from jaxdelay.document import Section
+from jaxdelay.paper.fts_table import design_loops, fts_comparison
+from jaxdelay.paper.references import HORIZON
+from jaxdelay.sweep import critical_delays
+
+
+@dataclass(frozen=True, eq=False)
+class Computed:
+    """What ``compare`` computed: ``evaluations[reference][gain set]`` every metric with the
+    trajectories; ``sweeps[gain set]`` every metric at every delay of ``taus``; ``critical``."""
+
+    problem: Problem
+    train: PDDesign
+    gains: dict[str, dict]
+    learned: dict
+    evaluations: dict[str, dict[str, dict]]
+    taus: np.ndarray
+    sweeps: dict[str, dict]
+    critical: dict[str, float]
+
+
+def compute(problem: Problem, run: RunDir) -> Computed:
+    p, c = problem.config.problem, problem.config.compare
+    train = problem.design(p.reference, max_delay=max(p.tau, c.sweep_tau_max))
+    formula = problem.formula_gains()
+    learned = learn(run, problem, train, formula)
+    gains = {FORMULA: formula, LEARNED: gains_of(learned)}
+    evaluations = {}
+    for ref in c.references:
+        design = problem.design(ref, t1=HORIZON[ref], dt=p.eval_dt)
+
+        def evaluate_on(design=design, ref=ref):
+            t = time.perf_counter()
+            out = evaluate(design, gains, p.eval_dt)
+            log(f"  evaluated {ref} ({HORIZON[ref]} s at dt = {p.eval_dt} s, "
+                f"{time.perf_counter() - t:.1f} s)")  # fmt: skip
+            return out
+
+        ev = run.stage(f"evaluate_{slug(ref)}", evaluate_on)
+        evaluations[ref] = unflatten_by_name(ev, gains)
+    taus = np.linspace(0.0, c.sweep_tau_max, c.sweep_num)
+    sweeps = {n: chunked_sweep(run, train, g, taus, len(taus), slug(n)) for n, g in gains.items()}
+    tc = run.stage("critical_delays", lambda: {"tau_c": critical_delays(train, stack(gains))})
+    critical = {n: float(t) for n, t in zip(gains, tc["tau_c"])}
+    return Computed(problem, train, gains, learned, evaluations, taus, sweeps, critical)
+
+
+def tracking_ratio(c: Computed) -> dict[str, float]:
+    """Mean tracking error, learned / eq. (19), per reference."""
+    return {
+        ref: float(np.mean(d[LEARNED]["tracking"]) / np.mean(d[FORMULA]["tracking"]))
+        for ref, d in c.evaluations.items()
+    }
+
+
+def summarise(c: Computed) -> dict:
+    p = c.problem.config.problem
+    return {
+        "robot": c.problem.robot.name,
+        "tau": p.tau,
+        "trained_on": p.reference,
+        "gains": {s: json_gains(g) for s, g in c.gains.items()},
+        "optimizer": optimizer_summary(c.learned),
+        "references": {
+            ref: {
+                s: {k: np.asarray(m[k]).tolist() for k in (*PER_JOINT, *LOOP_WIDE, "failed")}
+                for s, m in d.items()
+            }
+            for ref, d in c.evaluations.items()
+        },
+        "critical_delay": dict(c.critical),
+        "delay_sweep": {s: sweep_summary(c.taus, c.sweeps[s], c.critical[s]) for s in c.gains},
+        "tracking_ratio_learned_over_formula": tracking_ratio(c),
+    }
+
+
+def render(c: Computed, summary: dict, run: RunDir) -> tuple[Report, dict]:
+    p = c.problem.config.problem
+    robot = c.problem.robot
+    trained = p.reference
+    names = list(c.gains)
+    ev_by_ref = c.evaluations
+    fig_dir = run.path / "figures"
+    figs = [
+        plotting.grouped_bars(
+            list(ev_by_ref),
+            {s: [np.mean(ev_by_ref[r][s]["tracking"]) for r in ev_by_ref] for s in names},
+            "mean normalised ISE",
+            f"{robot.name}: tracking error per reference at tau = {p.tau} s (trained on {trained})",
+            fig_dir / "tracking_per_reference.png",
+        )
+    ]
+    if trained in ev_by_ref:
+        figs.append(
+            plotting.grouped_bars(
+                list(robot.joint_names),
+                {s: ev_by_ref[trained][s]["tracking"] for s in names},
+                "normalised ISE",
+                f"Per-joint tracking error on the training reference ({trained})",
+                fig_dir / "tracking_per_joint.png",
+            )  # fmt: skip
+        )
+    for ref, d in ev_by_ref.items():
+        first = d[FORMULA]
+        figs.append(
+            plotting.joint_panels(
+                first["ts"],
+                {s: m["q"] for s, m in d.items()},
+                robot.plant.chain.joint_types,
+                f"{ref} at tau = {p.tau} s",
+                fig_dir / f"response_{slug(ref)}.png",
+                reference=first["q_ref"],
+            )  # fmt: skip
+        )
+    figs.append(
+        plotting.curves(
+            c.taus,
+            {
+                f"{s} (tau_c {c.critical[s]:.3g} s)": c.sweeps[s]["tracking"].mean(axis=1)
+                for s in names
+            },
+            "tau [s]",
+            "mean normalised ISE",
+            f"Robustness to the delay ({trained})",
+            fig_dir / "tracking_vs_tau.png",
+            logy=True,
+            vlines={f"tau_c {s}": c.critical[s] for s in names},
+        )  # fmt: skip
+    )
+
+    sec = Section("compare", f"{robot.name}: learned vs eq. (19) gains at tau = {p.tau} s")
+    sec.findings.append(
+        training_finding(summary["optimizer"], trained)
+        + step_check(c.problem.config, c.train, ev_by_ref.get(trained, {}).get(LEARNED), trained)
+    )
+    ratio = summary["tracking_ratio_learned_over_formula"]
+    better = [r for r, v in ratio.items() if v < 1]
+    sec.findings.append(
+        "Mean tracking error, learned / eq. (19): "
+        + ", ".join(f"{r} {v:.3g}" for r, v in ratio.items())
+        + f" -- the learned gains track better on {len(better)} of {len(ratio)} references."
+    )
+    first_ref = ev_by_ref[next(iter(ev_by_ref))]
+    sec.findings.append(
+        "Stability of the linearised loop: spectral abscissa "
+        + ", ".join(f"{s} {float(first_ref[s]['abscissa']):.3g} 1/s" for s in names)
+        + "; critical delay "
+        + ", ".join(f"{s} {c.critical[s]:.4g} s" for s in names)
+        + "."
+    )
+    for ref, d in ev_by_ref.items():
+        sec.tables.append(
+            per_joint_table(
+                f"{ref} ({'trained' if ref == trained else 'not trained on'}): per-joint metrics",
+                d,
+                robot.joint_names,
+            )
+        )
+    sec.tables.append(loop_table(first_ref))
+    fts_tab, fts_fig, fts_notes, summary["fts"] = fts_comparison(
+        design_loops(c.train, c.gains), p.tau, "fts_growth.png", amplitude=robot.amplitude
+    )
+    sec.tables.append(fts_tab)
+    sec.findings += fts_notes
+    sec.figures += [str(f.relative_to(run.path)) for f in figs] + [fts_fig]
+    report = Report("jaxdelay compare", summary=False)
+    report.add(sec)
+    arrays = {
+        "tau": c.taus,
+        "losses": c.learned["losses"],
+        **{f"sweep/{s}/{k}": v for s, sw in c.sweeps.items() for k, v in sw.items()},
+        **{
+            f"{ref}/{s}/{k}": v
+            for ref, d in ev_by_ref.items()
+            for s, m in d.items()
+            for k, v in m.items()
+        },  # fmt: skip
+    }
+    return report, arrays
+
+
+@releasing
+def run(config: Config, out) -> dict:
+    """The command: claim ``out``, compute (resumable), summarise, render, write."""
+    problem = Problem.of(config)
+    run_dir = RunDir(out, "compare", config)
+    computed = compute(problem, run_dir)
+    summary = summarise(computed)
+    report, arrays = render(computed, summary, run_dir)
+    run_dir.finish(summary, arrays, report)
+    return summary
