@@ -1,27 +1,44 @@
 """Run configurations: defaults, TOML files, overrides, and errors that name the key."""
 
-import tomllib
+import inspect
 
 import pytest
 
-from jaxdelay.app.config import SCHEMA, ConfigError, dumps, parse_override, resolve
+from jaxdelay.app.config import Config, ConfigError, dumps, parse_override, resolve
+from jaxdelay.design import pd_design
+from jaxdelay.optimize import minimize
 
 
-def test_defaults_cover_the_schema_and_round_trip_through_toml(tmp_path):
+def test_defaults_round_trip_through_toml(tmp_path):
     config = resolve()
-    assert set(config) == set(SCHEMA)
-    assert all(set(config[s]) == set(SCHEMA[s]) for s in SCHEMA)
-    assert tomllib.loads(dumps(config)) == config
+    assert config == Config()
+    f = tmp_path / "c.toml"
+    f.write_text(dumps(config))
+    assert resolve(f) == config
+    urdf = resolve(None, [("robot", "urdf", "experiments/robots/arm6.urdf"),
+                          ("robot", "motors.N_v", [100.0] * 6),
+                          *[("robot", f"motors.{k}", 1.0) for k in ("R_R", "J_M", "C_M", "C_E",
+                                                                    "N_m")]])  # fmt: skip
+    f.write_text(dumps(urdf))
+    assert resolve(f) == urdf and urdf.robot.preset == "urdf"
+
+
+def test_defaults_are_those_of_the_configured_functions():
+    design = inspect.signature(pd_design).parameters
+    o = resolve().objective
+    for key in ("u_scale", "u_max", "alpha", "beta", "t_final", "abscissa_target", "N"):
+        assert getattr(o, key) == design[key].default, key
+    assert resolve().optimize.steps == inspect.signature(minimize).parameters["max_steps"].default
 
 
 def test_file_then_overrides(tmp_path):
     f = tmp_path / "c.toml"
     f.write_text('[problem]\ntau = 0.1\nreference = "sinusoid"\n[sweep]\nnum = 8\n')
     config = resolve(f, [parse_override("sweep.num=16"), ("problem", "tau", 0.05)])
-    assert config["problem"]["tau"] == 0.05
-    assert config["problem"]["reference"] == "sinusoid"
-    assert config["sweep"]["num"] == 16
-    assert config["optimize"]["steps"] == SCHEMA["optimize"]["steps"].default
+    assert config.problem.tau == 0.05
+    assert config.problem.reference == "sinusoid"
+    assert config.sweep.num == 16
+    assert config.optimize.steps == Config().optimize.steps
     assert parse_override("compare.references=['step']") == ("compare", "references", ["step"])
     assert parse_override("problem.reference=step") == ("problem", "reference", "step")
 
@@ -44,6 +61,13 @@ def test_file_then_overrides(tmp_path):
         ([("compare", "references", ["step", "circle"])], r"'compare.references\[1\]'"),
         ([("problem", "reference", "circle")], "'problem.reference': must be one of"),
         ([("objective", "tracking", float("nan"))], "'objective.tracking': must be finite"),
+        ([("robot", "preset", "puma")], r"'robot.preset': must be one of \['paper', 'urdf'\]"),
+        ([("robot", "motors.N_q", 1.0)], r"'robot.motors.N_q': unknown key; allowed: \['R_R'"),
+        ([("robot", "motors.R_R", -1.0)], "'robot.motors.R_R': must be > 0"),
+        ([("robot", "preset", "urdf")], "'robot.urdf': robot.preset = 'urdf' needs robot.urdf"),
+        ([("robot", "urdf", "a.urdf"), ("robot", "preset", "paper")],
+         "'robot.preset': give robot.preset or robot.urdf, not both"),
+        ([("robot", "urdf", "a.urdf")], r"'robot.motors.R_R': a URDF robot needs its DC motors"),
     ],
 )
 def test_bad_values_name_the_key(overrides, match):
