@@ -137,3 +137,29 @@ def test_bad_input_leaves_no_output_directory(tmp_path, capsys):
                  "--set", "robot.motors.N_v=1", "--set", "robot.motors.N_m=1"]) == 2  # fmt: skip
     assert "'robot.urdf': file" in capsys.readouterr().err
     assert not out.exists()
+
+
+@pytest.mark.slow
+def test_stability_of_a_urdf_robot_from_its_config(tmp_path):
+    """`jaxdelay stability --config` on the 6-DOF arm: the reported critical delay is where the
+    Chebyshev spectrum of the loop built here changes sign (about 40 s on 2 cores)."""
+    from pathlib import Path
+
+    from jaxdelay.app.commands.common import Problem
+    from jaxdelay.app.config import resolve
+
+    config = Path(__file__).parent.parent / "experiments" / "arm6_compare.toml"
+    out = tmp_path / "stab"
+    argv = ["stability", "--config", str(config), "--out", str(out), "--controller", "pd",
+            "--n-taus", "4", "--set", "objective.N=12"]  # fmt: skip
+    assert main(argv) == 0
+    report = json.loads((out / "report.json").read_text())
+    rows = {r["quantity"]: r["computed"] for r in report["sections"][0]["rows"]}
+    tc = next(v for k, v in rows.items() if "critical delay (eigenvalue method)" in k)
+    problem = Problem.of(resolve(config))
+    design = problem.design("step")
+    lin = linearize(design.loop(problem.formula_gains()))
+    below, above = (
+        float(spectral_abscissa(lin.A0, lin.A1, t, N=24)) for t in (0.99 * tc, 1.01 * tc)
+    )
+    assert below < 0 < above, (tc, below, above)

@@ -20,8 +20,9 @@ from jaxdelay.document import Row, Section, Table, TauChart, Theorem1Chart
 from jaxdelay.loop.closed_loop import ClosedLoop
 from jaxdelay.loop.linearization import linearize
 from jaxdelay.model.plant import Plant
-from jaxdelay.paper.fts_table import fts_comparison, learned_pd, loop_matrices
+from jaxdelay.paper.fts_table import LEARNED_PD, fts_comparison, loop_matrices
 from jaxdelay.paper.printed import PAPER_ALPHA, PAPER_BETA, PAPER_Q0
+from jaxdelay.paper.references import AMPLITUDE
 from jaxdelay.paper.simulation_section import controllers as simulation_controllers
 from jaxdelay.reference import JointStep
 from jaxdelay.stability import critical_delay_info, rightmost_roots_info, theorem1
@@ -63,6 +64,9 @@ def model_stability_section(
     N: int = 24,
     N_check: int = 48,
     k: int = 6,
+    amplitude=AMPLITUDE,
+    learned_gains: dict | None = LEARNED_PD,
+    omega0: float = 100.0,
 ) -> Section:
     """Linearise the paper's loop under each controller and analyse eq. (21) for it.
 
@@ -75,6 +79,10 @@ def model_stability_section(
         N: discretisation size of the spectrum; ``N_check``: the size used to check that the
             roots at ``tau`` do not move with N.
         k: rightmost roots tabulated.
+        amplitude: ``(n,)`` joint amplitudes of the FTS table's robot weight [m / rad].
+        learned_gains: ``{"Kp", "Kv"}`` of a learned PD added to the FTS table (default the
+            paper robot's, from ``jaxdelay compare``; None for another robot).
+        omega0: [rad/s] of the PD's eq. (19) gains.
     """
     names = list(CONTROLLERS) if controllers is None else list(controllers)
     bad = [c for c in names if c not in CONTROLLERS]
@@ -86,7 +94,7 @@ def model_stability_section(
     if isinstance(n_taus, bool) or not isinstance(n_taus, int) or n_taus < 2:
         raise ValueError(f"n_taus must be an int >= 2; got {n_taus!r}")
     q0 = jnp.asarray(q0, dtype=float)
-    ctrls = build_controllers(plant, q0)
+    ctrls = build_controllers(plant, q0, omega0)
     ref = JointStep(q0, q0, 0.0)
     taus = np.geomspace(1e-4, 300.0, n_taus)
     rows, tables, findings, figures = [], [], [], []
@@ -256,9 +264,11 @@ def model_stability_section(
             summary,
         ),
     )
-    fts_loops["learned PD (jaxdelay compare)"] = loop_matrices(plant, learned_pd(), q0)
+    if learned_gains is not None:
+        pd = DelayedPD(jnp.asarray(learned_gains["Kp"]), jnp.asarray(learned_gains["Kv"]))
+        fts_loops["learned PD (jaxdelay compare)"] = loop_matrices(plant, pd, q0)
     fts_tab, fts_fig, fts_notes, _ = fts_comparison(
-        fts_loops, tau, "model_stability_fts_growth.png"
+        fts_loops, tau, "model_stability_fts_growth.png", amplitude=amplitude
     )
     tables.append(fts_tab)
     figures.append(fts_fig)

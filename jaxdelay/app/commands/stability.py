@@ -27,6 +27,10 @@ def run(config: Config, out, controllers=None, n_taus: int = 48) -> Report:
         controllers=controllers,
         n_taus=n_taus,
         N=config.objective.N,
+        amplitude=problem.robot.amplitude,
+        omega0=config.problem.omega0,
+        # the paper's learned PD joins the FTS table on the paper's robot only
+        **({} if problem.robot.name == "paper" else {"learned_gains": None}),
     )
     report = Report(f"jaxdelay stability report ({problem.robot.name})")
     report.add(section)
