@@ -30,9 +30,9 @@ import jaxdelay as jd  # noqa: E402
 from jaxdelay.app.commands.common import Problem  # noqa: E402
 from jaxdelay.app.config import resolve  # noqa: E402
 from jaxdelay.design import FTS_BANDWIDTH, formula_gains  # noqa: E402
+from jaxdelay.design.sweep import critical_delays  # noqa: E402
 from jaxdelay.paper.fts_table import LEARNED_PD, horizon_upper_bound  # noqa: E402
 from jaxdelay.stability import fts, state_weight  # noqa: E402
-from jaxdelay.sweep import critical_delays  # noqa: E402
 
 
 def main(argv=None):

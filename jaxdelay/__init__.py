@@ -1,6 +1,6 @@
 """jaxdelay: differentiable models, delayed closed loops and stability for robot manipulators."""
 
-from jaxdelay import control, loop, model, optimize, paper, reference, solver, stability
+from jaxdelay import control, design, loop, model, optimize, paper, reference, solver, stability
 from jaxdelay.loop.closed_loop import ClosedLoop, Simulation, simulate
 from jaxdelay.loop.linearization import Linearization, linearize
 from jaxdelay.model import DCMotors, OpenChain, Plant
@@ -18,6 +18,7 @@ __all__ = [
     "Solution",
     "SolverFailedError",
     "control",
+    "design",
     "loop",
     "linearize",
     "model",

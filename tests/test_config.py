@@ -5,7 +5,7 @@ import inspect
 import pytest
 
 from jaxdelay.app.config import Config, ConfigError, dumps, parse_override, resolve
-from jaxdelay.design import pd_design
+from jaxdelay.design import AbscissaHinge, DesignProblem, Effort, Theorem1Margin, VoltageExcess
 from jaxdelay.optimize import minimize
 
 
@@ -24,10 +24,18 @@ def test_defaults_round_trip_through_toml(tmp_path):
 
 
 def test_defaults_are_those_of_the_configured_functions():
-    design = inspect.signature(pd_design).parameters
+    def default(f, name):
+        return inspect.signature(f).parameters[name].default
+
     o = resolve().objective
-    for key in ("u_scale", "u_max", "alpha", "beta", "t_final", "abscissa_target", "N"):
-        assert getattr(o, key) == design[key].default, key
+    assert (o.u_scale, o.u_max) == (default(Effort, "u_scale"), default(VoltageExcess, "u_max"))
+    assert (o.alpha, o.beta, o.t_final) == tuple(
+        default(Theorem1Margin, k) for k in ("alpha", "beta", "t_final")
+    )
+    assert (o.abscissa_target, o.N) == (
+        default(AbscissaHinge, "target"),
+        default(DesignProblem, "N"),
+    )
     assert resolve().optimize.steps == inspect.signature(minimize).parameters["max_steps"].default
 
 
@@ -65,8 +73,10 @@ def test_file_then_overrides(tmp_path):
         ([("robot", "motors.N_q", 1.0)], r"'robot.motors.N_q': unknown key; allowed: \['R_R'"),
         ([("robot", "motors.R_R", -1.0)], "'robot.motors.R_R': must be > 0"),
         ([("robot", "preset", "urdf")], "'robot.urdf': robot.preset = 'urdf' needs robot.urdf"),
-        ([("robot", "urdf", "a.urdf"), ("robot", "preset", "paper")],
-         "'robot.preset': give robot.preset or robot.urdf, not both"),
+        (
+            [("robot", "urdf", "a.urdf"), ("robot", "preset", "paper")],
+            "'robot.preset': give robot.preset or robot.urdf, not both",
+        ),
         ([("robot", "urdf", "a.urdf")], r"'robot.motors.R_R': a URDF robot needs its DC motors"),
     ],
 )
@@ -84,3 +94,17 @@ def test_bad_files(tmp_path):
         resolve(bad)
     with pytest.raises(ConfigError, match="section.key=value"):
         parse_override("tau=0.1")
+
+
+def test_objective_weights_map_to_typed_terms():
+    from jaxdelay.app.commands.common import TERMS, Problem
+    from jaxdelay.design import AbstractTerm
+
+    weights = {"tracking": 0.5, "effort": 0.1, "voltage": 0.2, "abscissa": 3.0, "theorem1": 0.0,
+               "fts": 0.0}  # fmt: skip
+    config = resolve(None, [("objective", k, v) for k, v in weights.items()])
+    terms = Problem.of(config).design("step").terms
+    assert all(isinstance(t, AbstractTerm) for t in terms)
+    assert {k: t.weight for k, t in zip(TERMS, terms, strict=True)} == weights
+    with pytest.raises(ConfigError, match="'objective': at least one of"):
+        Problem.of(resolve(None, [("objective", "tracking", 0.0)])).design("step")

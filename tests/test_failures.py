@@ -20,8 +20,8 @@ import numpy as np
 import pytest
 
 from jaxdelay.app import cli
-from jaxdelay.app.config import ConfigError, parse_override, resolve
 from jaxdelay.app.commands.common import sweep_finding, sweep_summary
+from jaxdelay.app.config import ConfigError, parse_override, resolve
 from jaxdelay.app.run_directory import RunDir, RunDirError
 from jaxdelay.io import OutputPathError, check_output_dir, write_json_atomic
 from jaxdelay.optimize import minimize

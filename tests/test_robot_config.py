@@ -11,6 +11,7 @@ import pytest
 from jaxdelay.app.commands.common import Problem
 from jaxdelay.app.config import ConfigError, parse_override, resolve
 from jaxdelay.app.robot import build_robot
+from jaxdelay.design import Tracking
 from jaxdelay.model import DCMotors, load_urdf
 from jaxdelay.paper.printed import PAPER_Q0
 from jaxdelay.paper.references import AMPLITUDE
@@ -72,7 +73,10 @@ def test_urdf_robot_from_a_config_relative_to_its_file(tmp_path, monkeypatch):
     a, b = build_robot(resolve(listed).robot), build_robot(by_name.robot)
     np.testing.assert_array_equal(a.plant.motors.N_v, b.plant.motors.N_v)
     # the reference amplitudes reach the design's scale
-    assert np.allclose(Problem.of(resolve(f)).design("step").scale, 0.05)
+    (tracking,) = [
+        t for t in Problem.of(resolve(f)).design("step").terms if isinstance(t, Tracking)
+    ]
+    np.testing.assert_array_equal(tracking.scale, np.full(6, 0.05))
 
 
 @pytest.mark.parametrize(

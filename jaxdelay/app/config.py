@@ -27,9 +27,17 @@ from pathlib import Path
 
 import tomli_w
 
-from jaxdelay.design import pd_design
+from jaxdelay.design import (
+    PARAMETRIZATIONS,
+    AbscissaHinge,
+    DesignProblem,
+    Effort,
+    FTSMargin,
+    Theorem1Margin,
+    VoltageExcess,
+    learn_scan,
+)
 from jaxdelay.optimize import minimize
-from jaxdelay.sweep import reoptimize_per_delay
 
 __all__ = [
     "MOTOR_KEYS",
@@ -125,13 +133,11 @@ class ProblemConfig:
     omega0: float = _key(100.0, "omega0 of the eq. (19) formula gains [rad/s]", positive=True)
 
 
-def _design_default(name: str):
-    return _default_of(pd_design, name)
-
-
 @dataclass(frozen=True)
 class ObjectiveConfig:
-    """``[objective]``: the loss weights and the scales of :func:`jaxdelay.design.pd_design`."""
+    """``[objective]``: the weight of each loss term and the terms' settings; each weight key
+    maps to one typed term of :mod:`jaxdelay.design` (``jaxdelay.app.commands.common.TERMS``)
+    and each setting's default is that term's."""
 
     tracking: float = _key(1.0, "weight of the normalised ISE", lo=0.0)
     effort: float = _key(0.0, "weight of the mean squared voltage", lo=0.0)
@@ -140,29 +146,36 @@ class ObjectiveConfig:
     theorem1: float = _key(0.0, "weight of the Theorem-1 margin hinge", lo=0.0)
     fts: float = _key(0.0, "weight of the exact-FTS margin hinge", lo=0.0)
     fts_target: float = _key(
-        _design_default("fts_target"), "exact FTS: horizon the fts term asks for [s]",
+        _default_of(FTSMargin, "horizon"), "exact FTS: horizon the fts term asks for [s]",
         positive=True,
     )  # fmt: skip
     u_scale: float = _key(
-        _design_default("u_scale"), "voltage scale of the effort term [V]", positive=True
+        _default_of(Effort, "u_scale"), "voltage scale of the effort term [V]", positive=True
     )
-    u_max: float = _key(_design_default("u_max"), "voltage limit [V]", positive=True)
+    u_max: float = _key(_default_of(VoltageExcess, "u_max"), "voltage limit [V]", positive=True)
     alpha: float = _key(
-        _design_default("alpha"), "Theorem 1: bound on the initial squared norm", positive=True
-    )
+        _default_of(Theorem1Margin, "alpha"), "Theorem 1 and FTS: bound on the initial squared "
+        "norm", positive=True,
+    )  # fmt: skip
     beta: float = _key(
-        _design_default("beta"), "Theorem 1: bound on the state's squared norm", positive=True
+        _default_of(Theorem1Margin, "beta"), "Theorem 1 and FTS: bound on the state's squared "
+        "norm", positive=True,
+    )  # fmt: skip
+    t_final: float = _key(
+        _default_of(Theorem1Margin, "t_final"), "Theorem 1: time of the margin [s]", lo=0.0
     )
-    t_final: float = _key(_design_default("t_final"), "Theorem 1: time of the margin [s]", lo=0.0)
     abscissa_target: float = _key(
-        _design_default("abscissa_target"), "decay rate the abscissa term asks for [1/s]", lo=0.0
-    )
-    N: int = _key(_design_default("N"), "Chebyshev degree of the spectrum", lo=4, hi=200)
+        _default_of(AbscissaHinge, "target"), "decay rate the abscissa term asks for [1/s]",
+        lo=0.0,
+    )  # fmt: skip
+    N: int = _key(_default_of(DesignProblem, "N"), "Chebyshev degree of the spectrum", lo=4,
+                  hi=200)  # fmt: skip
 
 
 @dataclass(frozen=True)
 class OptimizeConfig:
-    """``[optimize]``: adam (:func:`jaxdelay.optimize.minimize`) on the log-gains.
+    """``[optimize]``: adam (:func:`jaxdelay.design.learn`, :func:`jaxdelay.optimize.minimize`) on
+    the log of the design variables.
 
     ``learning_rate``, ``patience`` and ``rtol`` are this command's own defaults, not
     ``minimize``'s (0.05, 20, 1e-4, made for any loss): on the paper robot they converge from
@@ -170,9 +183,8 @@ class OptimizeConfig:
 
     steps: int = _key(_default_of(minimize, "max_steps"), "adam step budget", lo=1)
     learning_rate: float = _key(
-        _default_of(reoptimize_per_delay, "learning_rate"), "adam learning rate (log-gains)",
-        positive=True,
-    )  # fmt: skip
+        _default_of(learn_scan, "learning_rate"), "adam learning rate (log-gains)", positive=True
+    )
     patience: int = _key(15, "early stop after this many steps without progress", lo=1)
     rtol: float = _key(1e-3, "relative improvement that counts as progress", lo=0.0)
     clip_norm: float = _key(
@@ -183,9 +195,9 @@ class OptimizeConfig:
     )
     td_init: float = _key(0.1, "initial derivative time Kv / Kp [s]", positive=True)
     parametrization: str = _key(
-        _default_of(reoptimize_per_delay, "parametrization"),
+        PARAMETRIZATIONS[0],  # the name of learn's default, DerivativeTime
         "optimised variables: log(Kp, Kv/Kp) or log(Kp, Kv)",
-        choices=("derivative-time", "gains"),
+        choices=PARAMETRIZATIONS,
     )
 
 

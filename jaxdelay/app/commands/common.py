@@ -1,5 +1,6 @@
-"""Pieces the commands share: the design problem of a configuration, the learning and evaluation
-stages, gain sets by name, and the tables every report has."""
+"""Pieces the commands share: the design problem of a configuration (its ``[objective]`` mapped to
+the typed loss terms of :mod:`jaxdelay.design`), the learning and evaluation stages, gain sets by
+name (each a :class:`~jaxdelay.control.DelayedPD`), and the tables every report has."""
 
 from __future__ import annotations
 
@@ -12,19 +13,56 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxdelay.app.config import Config, ConfigError
+from jaxdelay.app.config import Config, ConfigError, ObjectiveConfig
 from jaxdelay.app.robot import Robot, build_robot
 from jaxdelay.app.run_directory import RunDir, log
-from jaxdelay.design import LOSS_TERMS, PDDesign, formula_gains, learn_pd_gains, pd_design
+from jaxdelay.control import DelayedPD, eq19_gains
+from jaxdelay.design import (
+    FTS_BANDWIDTH,
+    AbscissaHinge,
+    DesignProblem,
+    Effort,
+    FTSMargin,
+    Theorem1Margin,
+    Tracking,
+    VoltageExcess,
+    learn,
+    parametrization_from_name,
+)
+from jaxdelay.design.sweep import delay_sweep
 from jaxdelay.document import Table
 from jaxdelay.paper.references import HORIZON, paper_reference
-from jaxdelay.sweep import delay_sweep
+from jaxdelay.stability import state_weight
 
 #: per-joint metrics of :meth:`PDDesign.metrics` ((n,) each) and loop-wide ones (scalars)
 PER_JOINT = ("tracking", "effort", "voltage")
 LOOP_WIDE = ("abscissa", "theorem1_lambda_max", "theorem1_margin", "theorem1_horizon")
 #: the names of the two gain sets every command compares
 FORMULA, LEARNED = "eq. (19)", "learned"
+
+#: ``[objective]`` weight key -> its typed loss term (the one place where config names meet the
+#: design layer; the config refuses any other key). Every term is in the problem, weight 0
+#: where unused, so that the metrics (Theorem 1's alpha, beta) do not depend on the weights.
+TERMS = {
+    "tracking": lambda o, amp: Tracking(amp, o.tracking),
+    "effort": lambda o, amp: Effort(o.u_scale, o.effort),
+    "voltage": lambda o, amp: VoltageExcess(o.u_max, o.voltage),
+    "abscissa": lambda o, amp: AbscissaHinge(o.abscissa_target, o.abscissa, o.N),
+    "theorem1": lambda o, amp: Theorem1Margin(o.alpha, o.beta, o.t_final, o.theorem1),
+    "fts": lambda o, amp: FTSMargin(
+        o.alpha, o.beta, o.fts_target, state_weight(jnp.asarray(amp), FTS_BANDWIDTH), o.fts, o.N
+    ),
+}
+
+
+def objective_terms(o: ObjectiveConfig, amplitude) -> tuple:
+    """The loss terms of ``[objective]`` (see :data:`TERMS`)."""
+    if not any(getattr(o, name) > 0 for name in TERMS):
+        raise ConfigError(
+            f"config key 'objective': at least one of {['objective.' + t for t in TERMS]} must "
+            "be > 0"
+        )
+    return tuple(build(o, np.asarray(amplitude, float)) for build in TERMS.values())
 
 
 @dataclass(frozen=True, eq=False)
@@ -41,58 +79,53 @@ class Problem:
     def reference(self, name: str):
         return paper_reference(name, self.robot.plant, self.robot.q0, self.robot.amplitude)
 
-    def design(self, reference: str, t1=None, dt=None, max_delay=None) -> PDDesign:
-        """The :class:`PDDesign` of ``[problem]`` and ``[objective]`` on ``reference``."""
+    def design(self, reference: str, t1=None, dt=None, max_delay=None) -> DesignProblem:
+        """The design problem of ``[problem]`` and ``[objective]`` on ``reference``."""
         p, o = self.config.problem, self.config.objective
-        return pd_design(
+        return DesignProblem(
             self.robot.plant,
             self.reference(reference),
             p.tau,
             p.t1 if t1 is None else t1,
             p.dt if dt is None else dt,
-            self.robot.amplitude,
-            weights={t: getattr(o, t) for t in LOSS_TERMS},
-            u_scale=o.u_scale,
-            u_max=o.u_max,
-            alpha=o.alpha,
-            beta=o.beta,
-            t_final=o.t_final,
-            abscissa_target=o.abscissa_target,
+            objective_terms(o, self.robot.amplitude),
             N=o.N,
             max_delay=max_delay,
-            fts_target=o.fts_target,
         )
 
-    def formula_gains(self) -> dict:
-        return formula_gains(self.robot.plant, self.robot.q0, self.config.problem.omega0)
+    def formula_gains(self) -> DelayedPD:
+        """Eq. (19) at ``q0`` (H_ii of the robot there, ``problem.omega0``; Kv clipped at 0)."""
+        H = self.robot.plant.chain.inertia_matrix(self.robot.q0)
+        Kp, Kv = eq19_gains(jnp.diag(H), self.robot.plant.motors, self.config.problem.omega0)
+        return DelayedPD(jnp.asarray(Kp), jnp.asarray(Kv))
 
-    def start_gains(self, formula: dict) -> dict:
+    def start_gains(self, formula: DelayedPD) -> DelayedPD:
         """The optimiser's start: eq. (19)'s Kp with Kv = td_init Kp (eq. 19's Kv is 0)."""
-        return {"Kp": formula["Kp"], "Kv": self.config.optimize.td_init * formula["Kp"]}
+        return DelayedPD(formula.Kp, self.config.optimize.td_init * formula.Kp)
 
 
-def learn(run: RunDir, problem: Problem, design: PDDesign, formula: dict) -> dict:
+def learn_stage(run: RunDir, problem: Problem, design: DesignProblem, formula: DelayedPD) -> dict:
     """The optimisation stage: learned gains, loss history, wall time (resumable)."""
     o = problem.config.optimize
 
     def compute():
         log(f"optimising Kp, Kv at tau = {float(design.tau)} s (adam, {o.steps} steps max)")
-        res = learn_pd_gains(
+        res = learn(
             design,
             problem.start_gains(formula),
+            parametrization_from_name(o.parametrization),
             learning_rate=o.learning_rate,
             max_steps=o.steps,
             patience=o.patience,
             rtol=o.rtol,
             clip_norm=o.clip_norm,
-            parametrization=o.parametrization,
             checkpoint=run.path / "optimizer.ckpt",
             checkpoint_every=o.checkpoint_every,
             progress=True,
         )
         return {
-            "Kp": res.params["Kp"],
-            "Kv": res.params["Kv"],
+            "Kp": res.params.Kp,
+            "Kv": res.params.Kv,
             "losses": res.losses,
             "best_loss": res.best_loss,
             "steps": res.steps,
@@ -103,12 +136,13 @@ def learn(run: RunDir, problem: Problem, design: PDDesign, formula: dict) -> dic
     return run.stage("optimize", compute)
 
 
-def gains_of(stage) -> dict:
-    return {"Kp": jnp.asarray(stage["Kp"]), "Kv": jnp.asarray(stage["Kv"])}
+def gains_of(stage) -> DelayedPD:
+    return DelayedPD(jnp.asarray(stage["Kp"]), jnp.asarray(stage["Kv"]))
 
 
-def stack(gain_sets: dict[str, dict]) -> dict:
-    return {k: jnp.stack([g[k] for g in gain_sets.values()]) for k in ("Kp", "Kv")}
+def stack(gain_sets: dict[str, DelayedPD]) -> DelayedPD:
+    """One controller whose leaves have a leading axis over the gain sets (for vmap)."""
+    return jax.tree.map(lambda *xs: jnp.stack(xs), *gain_sets.values())
 
 
 def by_name(batched: dict, names) -> dict[str, dict]:
@@ -131,18 +165,18 @@ def unflatten_by_name(flat: dict, names, prefix: str = "") -> dict[str, dict]:
 
 
 @eqx.filter_jit
-def _metrics_of_sets(design: PDDesign, gains: dict, dt: float) -> dict:
+def _metrics_of_sets(design: DesignProblem, controllers: DelayedPD, dt: float) -> dict:
     # module level: a second call with the same shapes reuses the compiled function
-    return jax.vmap(lambda g: design.metrics(g, dt, trajectory=True))(gains)
+    return jax.vmap(lambda c: design.metrics(c, dt, trajectory=True).to_dict())(controllers)
 
 
-def evaluate(design: PDDesign, gain_sets: dict[str, dict], dt: float) -> dict:
+def evaluate(design: DesignProblem, gain_sets: dict[str, DelayedPD], dt: float) -> dict:
     """Every metric of each gain set (vmapped), with the joint trajectories, flat by name."""
     return flatten_by_name(by_name(_metrics_of_sets(design, stack(gain_sets), dt), gain_sets))
 
 
-def json_gains(g) -> dict:
-    return {k: np.asarray(v, float).tolist() for k, v in g.items()}
+def json_gains(c: DelayedPD) -> dict:
+    return {"Kp": np.asarray(c.Kp, float).tolist(), "Kv": np.asarray(c.Kv, float).tolist()}
 
 
 def optimizer_summary(learned: dict) -> dict:
@@ -162,10 +196,10 @@ def training_finding(opt: dict, reference: str) -> str:
     )
 
 
-def step_check(config: Config, design: PDDesign, metrics: dict | None, reference: str) -> str:
+def step_check(config: Config, design: DesignProblem, metrics: dict | None, reference: str) -> str:
     """A sentence comparing the training loss (step ``dt``) with the evaluation (``eval_dt``)."""
     o, p = config.objective, config.problem
-    only_tracking = all(getattr(o, t) == 0 for t in LOSS_TERMS if t != "tracking")
+    only_tracking = all(getattr(o, t) == 0 for t in TERMS if t != "tracking")
     if metrics is None or not only_tracking or HORIZON.get(reference) != design.t1:
         return ""
     ev = float(np.mean(metrics["tracking"])) * o.tracking
@@ -193,7 +227,7 @@ def loop_table(by_set: dict) -> Table:
     )
 
 
-def learned_from(path: str, n: int) -> dict:
+def learned_from(path: str, n: int) -> DelayedPD:
     """The learned gains of a finished ``optimize`` or ``compare`` run directory (of n joints)."""
     f = Path(path) / "stages" / "optimize.npz"
     if not f.is_file():
@@ -201,16 +235,16 @@ def learned_from(path: str, n: int) -> dict:
             f"sweep.learned: {path!r} is not a finished `jaxdelay optimize` run directory (no {f})"
         )
     with np.load(f) as d:
-        gains = {"Kp": jnp.asarray(d["Kp"]), "Kv": jnp.asarray(d["Kv"])}
-    if gains["Kp"].shape != (n,):
+        gains = gains_of(d)
+    if gains.Kp.shape != (n,):
         raise ConfigError(
-            f"sweep.learned: the gains in {str(f)!r} are for {gains['Kp'].shape[0]} joints; this "
+            f"sweep.learned: the gains in {str(f)!r} are for {gains.Kp.shape[0]} joints; this "
             f"robot has {n} (a run of another robot?)"
         )
     return gains
 
 
-def chunked_sweep(run: RunDir, design, gains, taus, chunk: int, name: str) -> dict:
+def chunked_sweep(run: RunDir, design, controller, taus, chunk: int, name: str) -> dict:
     """:func:`jaxdelay.sweep.delay_sweep` in chunks of ``chunk`` delays, each a stage."""
     parts = []
     n_chunks = -(-len(taus) // chunk)
@@ -219,7 +253,8 @@ def chunked_sweep(run: RunDir, design, gains, taus, chunk: int, name: str) -> di
 
         def compute(sl=sl, c=c):
             t = time.perf_counter()
-            out = delay_sweep(design, gains, sl)
+            r = delay_sweep(design, controller, sl)
+            out = {"tau": r.tau, **r.metrics.to_dict()}
             log(
                 f"  sweep {name}: chunk {c + 1}/{n_chunks} ({len(sl)} delays, "
                 f"{time.perf_counter() - t:.1f} s)"

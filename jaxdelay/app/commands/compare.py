@@ -20,12 +20,11 @@ from jaxdelay.app.commands.common import (
     evaluate,
     gains_of,
     json_gains,
-    learn,
+    learn_stage,
     loop_table,
     optimizer_summary,
     per_joint_table,
     slug,
-    stack,
     step_check,
     sweep_summary,
     training_finding,
@@ -34,11 +33,12 @@ from jaxdelay.app.commands.common import (
 from jaxdelay.app.config import Config
 from jaxdelay.app.report import Report
 from jaxdelay.app.run_directory import RunDir, log, releasing
-from jaxdelay.design import PDDesign
+from jaxdelay.control import DelayedPD
+from jaxdelay.design import DesignProblem
+from jaxdelay.design.sweep import critical_delays
 from jaxdelay.document import Section
 from jaxdelay.paper.fts_table import design_loops, fts_comparison
 from jaxdelay.paper.references import HORIZON
-from jaxdelay.sweep import critical_delays
 
 
 @dataclass(frozen=True, eq=False)
@@ -47,8 +47,8 @@ class Computed:
     trajectories; ``sweeps[gain set]`` every metric at every delay of ``taus``; ``critical``."""
 
     problem: Problem
-    train: PDDesign
-    gains: dict[str, dict]
+    train: DesignProblem
+    gains: dict[str, DelayedPD]
     learned: dict
     evaluations: dict[str, dict[str, dict]]
     taus: np.ndarray
@@ -60,7 +60,7 @@ def compute(problem: Problem, run: RunDir) -> Computed:
     p, c = problem.config.problem, problem.config.compare
     train = problem.design(p.reference, max_delay=max(p.tau, c.sweep_tau_max))
     formula = problem.formula_gains()
-    learned = learn(run, problem, train, formula)
+    learned = learn_stage(run, problem, train, formula)
     gains = {FORMULA: formula, LEARNED: gains_of(learned)}
     evaluations = {}
     for ref in c.references:
@@ -77,7 +77,9 @@ def compute(problem: Problem, run: RunDir) -> Computed:
         evaluations[ref] = unflatten_by_name(ev, gains)
     taus = np.linspace(0.0, c.sweep_tau_max, c.sweep_num)
     sweeps = {n: chunked_sweep(run, train, g, taus, len(taus), slug(n)) for n, g in gains.items()}
-    tc = run.stage("critical_delays", lambda: {"tau_c": critical_delays(train, stack(gains))})
+    tc = run.stage(
+        "critical_delays", lambda: {"tau_c": critical_delays(train, list(gains.values()))}
+    )
     critical = {n: float(t) for n, t in zip(gains, tc["tau_c"])}
     return Computed(problem, train, gains, learned, evaluations, taus, sweeps, critical)
 

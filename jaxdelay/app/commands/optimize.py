@@ -15,7 +15,7 @@ from jaxdelay.app.commands.common import (
     evaluate,
     gains_of,
     json_gains,
-    learn,
+    learn_stage,
     loop_table,
     optimizer_summary,
     per_joint_table,
@@ -26,7 +26,8 @@ from jaxdelay.app.commands.common import (
 from jaxdelay.app.config import Config
 from jaxdelay.app.report import Report
 from jaxdelay.app.run_directory import RunDir, releasing
-from jaxdelay.design import PDDesign
+from jaxdelay.control import DelayedPD
+from jaxdelay.design import DesignProblem
 from jaxdelay.document import Section, Table
 
 TRAJECTORY = ("ts", "q", "q_ref")
@@ -38,8 +39,8 @@ class Computed:
     metric of each gain set on the training reference at ``problem.eval_dt``."""
 
     problem: Problem
-    design: PDDesign
-    gains: dict[str, dict]
+    design: DesignProblem
+    gains: dict[str, DelayedPD]
     learned: dict
     metrics: dict[str, dict]
 
@@ -48,7 +49,7 @@ def compute(problem: Problem, run: RunDir) -> Computed:
     p = problem.config.problem
     design = problem.design(p.reference)
     formula = problem.formula_gains()
-    learned = learn(run, problem, design, formula)
+    learned = learn_stage(run, problem, design, formula)
     sets = {FORMULA: formula, LEARNED: gains_of(learned)}
     ev = run.stage("evaluate", lambda: evaluate(design, sets, p.eval_dt))
     return Computed(problem, design, sets, learned, unflatten_by_name(ev, sets))
@@ -64,7 +65,8 @@ def summarise(c: Computed) -> dict:
         "reference": p.reference,
         "gains": {s: json_gains(g) for s, g in c.gains.items()},
         "gains_over_NvCE": {
-            s: {k: (np.asarray(g[k]) / unit).tolist() for k in g} for s, g in c.gains.items()
+            s: {k: (np.asarray(v) / unit).tolist() for k, v in json_gains(g).items()}
+            for s, g in c.gains.items()
         },
         "optimizer": optimizer_summary(c.learned),
         "metrics": {

@@ -19,15 +19,16 @@ from jaxdelay.app.commands.common import (
     json_gains,
     learned_from,
     slug,
-    stack,
     sweep_finding,
     sweep_summary,
 )
 from jaxdelay.app.config import Config
 from jaxdelay.app.report import Report
 from jaxdelay.app.run_directory import RunDir, log, releasing
+from jaxdelay.control import DelayedPD
+from jaxdelay.design import parametrization_from_name
+from jaxdelay.design.sweep import critical_delays, gain_map, reoptimize_per_delay
 from jaxdelay.document import Section
-from jaxdelay.sweep import critical_delays, gain_map, reoptimize_per_delay
 
 
 @dataclass(frozen=True, eq=False)
@@ -37,7 +38,7 @@ class Computed:
     ``reoptimized``: the per-delay optimisation (None when sweep.reoptimize = 0)."""
 
     problem: Problem
-    gains: dict[str, dict]
+    gains: dict[str, DelayedPD]
     taus: np.ndarray
     sweeps: dict[str, dict]
     critical: dict[str, float]
@@ -46,17 +47,20 @@ class Computed:
     reoptimized_from: str
 
 
-def compute(problem: Problem, run: RunDir, gains: dict[str, dict]) -> Computed:
+def compute(problem: Problem, run: RunDir, gains: dict[str, DelayedPD]) -> Computed:
     p, s = problem.config.problem, problem.config.sweep
     taus = np.linspace(s.tau_min, s.tau_max, s.num)
     design = problem.design(p.reference, t1=s.t1, dt=s.dt, max_delay=max(float(taus.max()), p.tau))
     log(f"sweeping {len(taus)} delays in [{s.tau_min}, {s.tau_max}] s on "
         f"{len(jax.devices())} device(s)")  # fmt: skip
     sweeps = {n: chunked_sweep(run, design, g, taus, s.chunk, slug(n)) for n, g in gains.items()}
-    tc = run.stage("critical_delays", lambda: {"tau_c": critical_delays(design, stack(gains))})
+    tc = run.stage(
+        "critical_delays", lambda: {"tau_c": critical_delays(design, list(gains.values()))}
+    )
     critical = {n: float(t) for n, t in zip(gains, tc["tau_c"])}
     gmap = run.stage(
-        "gain_map", lambda: {"abscissa": gain_map(design, s.map_kp, s.map_kv, p.tau).abscissa}
+        "gain_map",
+        lambda: {"abscissa": gain_map(design, gains[FORMULA], s.map_kp, s.map_kv, p.tau).abscissa},
     )["abscissa"]
     start = LEARNED if LEARNED in gains else FORMULA  # warm start from the learned gains
     ro = None
@@ -70,8 +74,9 @@ def compute(problem: Problem, run: RunDir, gains: dict[str, dict]) -> Computed:
             log(f"  re-optimising the gains at {len(rt)} delays in one vmapped optimisation")
             r = reoptimize_per_delay(design, init, rt, steps=s.reoptimize_steps,
                                      learning_rate=o.learning_rate, clip_norm=o.clip_norm,
-                                     parametrization=o.parametrization)  # fmt: skip
-            return {"tau": rt, "Kp": r.params["Kp"], "Kv": r.params["Kv"],
+                                     parametrization=parametrization_from_name(
+                                         o.parametrization))  # fmt: skip
+            return {"tau": rt, "Kp": r.params.Kp, "Kv": r.params.Kv,
                     "best_loss": r.best_loss, "losses": r.losses,
                     "seconds": time.perf_counter() - t}  # fmt: skip
 
