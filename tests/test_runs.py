@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from jaxdelay.app.cli import main
-from jaxdelay.control import eq19_gains
+from jaxdelay.control import DelayedPD, eq19_gains
 from jaxdelay.design import pd_design
 from jaxdelay.loop.linearization import linearize
 from jaxdelay.paper.printed import PAPER_Q0
@@ -122,6 +122,22 @@ def test_compare_reports_the_ratio_of_the_written_metrics(tmp_path):
     text = (out / "report.md").read_text()
     assert f"sinusoid-fast {ratio:.3g}" in text and "sinusoid-fast (not trained on)" in text
     assert (out / "figures" / "fts_growth.png").is_file()  # a figure spec, drawn by the report
+
+
+def test_a_repeated_evaluation_does_not_retrace():
+    from jaxdelay.app.commands import common
+    from jaxdelay.app.config import resolve
+
+    problem = common.Problem.of(resolve())
+    design = problem.design("sinusoid-fast", t1=0.2, dt=0.01)
+    sets = {"eq. (19)": problem.formula_gains()}
+    before = common.trace_counts["evaluate"]
+    first = common.evaluate(design, sets, 0.01)
+    unit = problem.robot.plant.motors.back_emf_gain()
+    sets["eq. (19)"] = DelayedPD(5.0 * unit, 0.5 * unit)  # other values, same shapes
+    second = common.evaluate(design, sets, 0.01)
+    assert common.trace_counts["evaluate"] == before + 1
+    assert not np.array_equal(first["eq. (19)/q"], second["eq. (19)/q"])
 
 
 def test_bad_input_leaves_no_output_directory(tmp_path, capsys):

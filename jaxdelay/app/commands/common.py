@@ -4,6 +4,7 @@ name (each a :class:`~jaxdelay.control.DelayedPD`), and the tables every report 
 
 from __future__ import annotations
 
+import collections
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -164,9 +165,14 @@ def unflatten_by_name(flat: dict, names, prefix: str = "") -> dict[str, dict]:
     return out
 
 
+#: how often each jitted function of this module was traced (a repeated call must not retrace)
+trace_counts: collections.Counter = collections.Counter()
+
+
 @eqx.filter_jit
 def _metrics_of_sets(design: DesignProblem, controllers: DelayedPD, dt: float) -> dict:
     # module level: a second call with the same shapes reuses the compiled function
+    trace_counts["evaluate"] += 1
     return jax.vmap(lambda c: design.metrics(c, dt, trajectory=True).to_dict())(controllers)
 
 
