@@ -230,7 +230,7 @@ class CompareConfig:
 
 @dataclass(frozen=True)
 class Config:
-    """A resolved configuration; ``source`` is the directory relative paths are read from."""
+    """A resolved configuration: one frozen dataclass per TOML section."""
 
     robot: RobotConfig = field(default_factory=RobotConfig)
     problem: ProblemConfig = field(default_factory=ProblemConfig)
