@@ -1,11 +1,5 @@
 """Vmapped and sharded sweeps: against one-at-a-time evaluation, against the independent
-critical-delay (eigenvalue) method, and across a forced multi-device CPU mesh."""
-
-import os
-import subprocess
-import sys
-import textwrap
-import warnings
+critical-delay (eigenvalue) method (the forced multi-device mesh: test_sharded_sweep.py)."""
 
 import jax
 import jax.numpy as jnp
@@ -114,60 +108,3 @@ def test_bad_sweep_input_names_the_parameter(design):
         delay_sweep(design, gains, [])
     with pytest.raises(ValueError, match="taus"):
         delay_sweep(design, gains, [0.1, -0.2])
-
-
-@pytest.mark.slow  # quarantined: it still hung (twice 150 s) in one CI run, see the docstring
-def test_sharded_sweep_matches_single_device_on_a_forced_four_device_mesh():
-    """Four forced CPU devices (run with ``-m slow``). In a fresh-clone CI run on 2 cores both
-    tries timed out at 150 s even single-threaded, so the test is out of the default run until
-    the cause is found. XLA's multi-device CPU runtime hung (no progress, no error) once
-    in about six runs on a loaded 2-core machine, and always with 2 forced devices, although the
-    program has no collectives; it now runs on one thread pinned to one core (see below), and a
-    run that exceeds its timeout is still retried once, so the test ends within 5 minutes."""
-    script = SLIDE + textwrap.dedent("""
-        import jax, jax.numpy as jnp, numpy as np
-        jax.config.update("jax_enable_x64", True)
-        assert len(jax.devices()) == 4, jax.devices()
-        from jaxdelay.design import pd_design
-        from jaxdelay.reference import JointStep
-        from jaxdelay.sweep import _delay_metrics, batch_sharding, delay_sweep, shard_batch
-        d = pd_design(plant, JointStep([0.0], [0.01], 0.1), 0.05, 0.5, 4e-3, 0.01,
-                      x0=jnp.zeros(2))
-        g = {"Kp": 30.0 * motor.back_emf_gain(), "Kv": 0.02 * motor.back_emf_gain()}
-        taus = np.linspace(0.0, 0.1, 7)           # 7 delays: padded to 8 over 4 devices
-        a = delay_sweep(d, g, taus, shard=True)
-        b = delay_sweep(d, g, taus, shard=False)
-        for k in a:
-            np.testing.assert_allclose(a[k], b[k], rtol=1e-12, atol=1e-15)
-        placed, size = shard_batch(taus, batch_sharding())
-        out = _delay_metrics(d, g, placed, None, batch_sharding())
-        assert size == 7 and len(out["abscissa"].sharding.device_set) == 4
-        print("SHARDED-OK")
-    """)
-    # The stall looks like XLA:CPU's shared thread pool wedging when several forced devices
-    # run work that itself asks the pool for threads (as reported for vmapped graphs in
-    # PyAutoLabs/PyAutoFit#1530: a pool of one never hung). So: no multi-threaded Eigen, one
-    # intra-op thread, and the process pinned to one core (XLA sizes its pools by affinity).
-    env = {
-        **os.environ,
-        "XLA_FLAGS": "--xla_force_host_platform_device_count=4 "
-        "--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1",
-        "JAX_PLATFORMS": "cpu",
-    }
-    # pinned in the child before JAX starts (a preexec_fn would fork this threaded process)
-    pin = f"import os; os.sched_setaffinity(0, {{{min(os.sched_getaffinity(0))}}})\n"
-    for attempt in range(2):
-        try:
-            r = subprocess.run(
-                [sys.executable, "-c", pin + script],
-                env=env,
-                capture_output=True,
-                text=True,
-                timeout=150,
-            )
-            break
-        except subprocess.TimeoutExpired:
-            if attempt == 1:
-                raise
-            warnings.warn("sharded-sweep subprocess timed out after 150 s; retrying", stacklevel=1)
-    assert "SHARDED-OK" in r.stdout, r.stderr[-3000:]

@@ -1,0 +1,73 @@
+"""The sharded delay sweep on a forced four-device CPU mesh matches the single-device sweep.
+
+Why it used to hang (found with gdb on a hung run, reproduced at will): jaxlib 0.10.2's batched
+LAPACK kernels (here ``dgeev``, the eigenvalues behind the spectral abscissa) split a batch into
+chunks with ``jax::ParallelBatchMap``, schedule the chunks on XLA:CPU's intra-op thread pool and
+block the calling pool thread on a ``BlockingCounter`` until they are done. That pool has
+``max(cores, devices)`` threads, so on a 2-core machine with 4 forced devices it has 4. When all
+four devices reach the batched ``dgeev`` together, all four pool threads wait for chunks that
+no thread is left to run: a deadlock (no CPU use, no error). Pinning the process to one core
+does not help (the pool still has 4 threads). A batch of one is never split (ParallelBatchMap
+runs it inline), so here each device gets exactly one delay: 3 delays padded to 4 over 4
+devices, which still checks the padding. A stress loop of the same sweep hung within a few
+calls with 2 or 3 delays per device and ran 1000 calls with 1 per device.
+"""
+
+import os
+import subprocess
+import sys
+
+import pytest
+
+SCRIPT = """
+import jax, jax.numpy as jnp, numpy as np
+jax.config.update("jax_enable_x64", True)  # before any array is made
+assert len(jax.devices()) == 4, jax.devices()
+from jaxdelay.design import pd_design
+from jaxdelay.model import DCMotors, OpenChain, Plant, paper_motors
+from jaxdelay.reference import JointStep
+from jaxdelay.sweep import _delay_metrics, batch_sharding, delay_sweep, shard_batch
+chain = OpenChain("P", axes=[[1, 0, 0]], link_vectors=[[0.1, 0, 0]], com=[[0.05, 0, 0]],
+                  masses=[0.5], gravity=(0, 0, 0))
+m = paper_motors()
+motor = DCMotors(**{k: getattr(m, k)[:1] for k in ("R_R", "J_M", "N_v", "C_M", "C_E", "N_m")})
+d = pd_design(Plant(chain, motor), JointStep([0.0], [0.01], 0.1), 0.05, 0.5, 4e-3, 0.01,
+              x0=jnp.zeros(2))
+g = {"Kp": 30.0 * motor.back_emf_gain(), "Kv": 0.02 * motor.back_emf_gain()}
+taus = np.linspace(0.0, 0.1, 3)  # padded to 4: one delay per device (see the module docstring)
+a = delay_sweep(d, g, taus, shard=True)
+b = delay_sweep(d, g, taus, shard=False)
+for k in a:
+    np.testing.assert_allclose(a[k], b[k], rtol=1e-12, atol=1e-15)
+placed, size = shard_batch(taus, batch_sharding())
+out = _delay_metrics(d, g, placed, None, batch_sharding())
+assert size == 3 and out["abscissa"].shape == (4,)
+assert len(out["abscissa"].sharding.device_set) == 4
+print("SHARDED-OK")
+"""
+
+TIMEOUT_S = 300
+
+
+@pytest.mark.slow  # a fresh process that compiles the sweep for four devices (30-90 s on 2 cores)
+def test_sharded_sweep_matches_single_device_on_a_forced_four_device_mesh():
+    env = {
+        **os.environ,
+        "XLA_FLAGS": "--xla_force_host_platform_device_count=4",
+        "JAX_PLATFORMS": "cpu",
+    }
+    try:
+        r = subprocess.run(
+            [sys.executable, "-c", SCRIPT],
+            env=env,
+            capture_output=True,
+            text=True,
+            timeout=TIMEOUT_S,
+        )
+    except subprocess.TimeoutExpired:
+        pytest.fail(
+            f"the four-device sweep did not finish in {TIMEOUT_S} s: most likely the jaxlib "
+            "ParallelBatchMap deadlock described in this module's docstring (more than one "
+            "delay per device, or a jaxlib that splits single-matrix batches)"
+        )
+    assert "SHARDED-OK" in r.stdout, r.stderr[-3000:]
