@@ -1,0 +1,215 @@
+"""Compile times a user waits on: first calls in a fresh process (issue 9, item 5).
+
+Each measurement runs in its own subprocess with JAX's persistent compilation cache off, so no
+cache from an earlier run hides a compile:
+
+* ``simulate``: the first ``jd.simulate`` of the paper PID loop (``_problems.paper_loop``: 20 s,
+  tau = 0.2 s, adaptive Rodas4 at the default rtol 1e-6, 201 output times), then the same call
+  again (compiled; the difference is the compile);
+* ``design_metrics`` / ``design_grad``: the first ``PDDesign.metrics`` and the first
+  ``jax.grad`` of ``PDDesign.loss`` for the README's planar 2-link arm (tau = 0.05 s, 1 s at
+  dt = 4 ms, fixed-step ROS2 as the design layer uses), then again;
+* ``sweep_new_size``: ``delay_sweep`` of the paper design over 8 delays (compiles), then over 12
+  delays (a batch size not seen before), then 12 again.
+
+For every call it records wall time and where the compile time went, from ``jax.monitoring``'s
+compile events: tracing (Python -> jaxpr), lowering (jaxpr -> MLIR) and XLA's backend compile,
+with the largest XLA compiles by function name.
+
+    python benchmarks/compile_times.py [--only NAME ...] [--out DIR]
+
+Writes ``results/compile_times.json`` and prints a table; the machine's load (``os.getloadavg``)
+is recorded beside the numbers, since on a shared 2-core machine it dominates them.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import time
+from collections import defaultdict
+from pathlib import Path
+
+HERE = Path(__file__).parent
+MEASUREMENTS = ("simulate", "design_metrics", "design_grad", "sweep_new_size")
+EVENTS = {
+    "/jax/core/compile/jaxpr_trace_duration": "trace_s",
+    "/jax/core/compile/jaxpr_to_mlir_module_duration": "lower_s",
+    "/jax/core/compile/backend_compile_duration": "xla_s",
+}
+
+
+class CompileLog:
+    """Sums JAX's compile-stage events per call (registered once per process)."""
+
+    def __init__(self):
+        import jax
+
+        self.reset()
+        jax.monitoring.register_event_duration_secs_listener(self._on_event)
+
+    def reset(self):
+        self.stages = defaultdict(float)
+        self.xla_by_name = defaultdict(float)
+        self.n_xla = 0
+
+    def _on_event(self, event, duration, **kwargs):
+        if event in EVENTS:
+            self.stages[EVENTS[event]] += duration
+            if EVENTS[event] == "xla_s":
+                self.n_xla += 1
+                self.xla_by_name[str(kwargs.get("fun_name", "?"))] += duration
+
+    def call(self, label, fn):
+        import jax
+
+        self.reset()
+        t = time.perf_counter()
+        jax.block_until_ready(fn())
+        wall = time.perf_counter() - t
+        top = sorted(self.xla_by_name.items(), key=lambda kv: -kv[1])[:4]
+        return {
+            "call": label,
+            "wall_s": wall,
+            **{k: self.stages.get(k, 0.0) for k in EVENTS.values()},
+            "n_xla_compiles": self.n_xla,
+            "largest_xla": [[name, round(s, 3)] for name, s in top],
+        }
+
+
+def _paper_simulate(log):
+    import jax.numpy as jnp
+    from _problems import paper_loop
+
+    import jaxdelay as jd
+
+    loop, y0 = paper_loop()
+    saveat = jnp.linspace(0.0, 20.0, 201)
+
+    def run():
+        sim = jd.simulate(loop.plant, loop.controller, loop.reference, 0.2, 20.0, saveat=saveat)
+        return sim.q
+
+    return [log.call("first simulate", run), log.call("second simulate", run)]
+
+
+def _two_link_design():
+    import jax.numpy as jnp
+
+    import jaxdelay as jd
+    from jaxdelay.design import pd_design
+
+    chain = jd.OpenChain(  # the README's planar 2-link arm in the vertical plane
+        "RR", axes=[[0, 0, 1]] * 2, link_vectors=[[0.5, 0, 0], [0.4, 0, 0]],
+        com=[[0.2, 0, 0], [0.15, 0, 0]], masses=[1.3, 0.7], gravity=(0, -9.81, 0),
+    )  # fmt: skip
+    motors = jd.DCMotors(R_R=2.0, J_M=2e-5, N_v=50.0, C_M=0.05, C_E=0.2, N_m=50.0, n=2)
+    plant = jd.Plant(chain, motors)
+    q0 = jnp.array([0.3, 0.4])
+    step = jd.reference.JointStep(q0, q0 + 0.1, 0.1)
+    design = pd_design(plant, step, 0.05, 1.0, 4e-3, 0.1)
+    return design, {"Kp": jnp.full(2, 80.0), "Kv": jnp.full(2, 2.0)}
+
+
+def _design_metrics(log):
+    design, gains = _two_link_design()
+    return [log.call(f"{k} metrics", lambda: design.metrics(gains)) for k in ("first", "second")]
+
+
+def _design_grad(log):
+    import jax
+
+    design, gains = _two_link_design()
+    grad = lambda: jax.grad(design.loss)(gains)  # noqa: E731  (as a user writes it)
+    return [log.call(f"{k} grad", grad) for k in ("first", "second")]
+
+
+def _sweep_new_size(log):
+    import numpy as np
+    from design import problem
+
+    from jaxdelay.sweep import delay_sweep
+
+    _, _, design, gains = problem()
+    out = []
+    for label, n in (("8 delays (first)", 8), ("12 delays (new size)", 12), ("12 delays", 12)):
+        taus = np.linspace(0.0, 0.2, n)
+        out.append(log.call(label, lambda t=taus: delay_sweep(design, gains, t, shard=False)))
+    return out
+
+
+def _measure(name: str) -> dict:
+    t = time.perf_counter()
+    import jax
+
+    jax.config.update("jax_enable_x64", True)
+    jax.config.update("jax_enable_compilation_cache", False)
+    import jaxdelay  # noqa: F401
+
+    import_s = time.perf_counter() - t
+    log = CompileLog()
+    fn = {
+        "simulate": _paper_simulate,
+        "design_metrics": _design_metrics,
+        "design_grad": _design_grad,
+        "sweep_new_size": _sweep_new_size,
+    }[name]
+    return {"measurement": name, "import_s": import_s, "calls": fn(log)}
+
+
+def main(argv=None):
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--only", nargs="*", choices=MEASUREMENTS, default=list(MEASUREMENTS))
+    p.add_argument("--out", type=Path, default=HERE / "results")
+    p.add_argument("--xla-flags", default="", help="XLA_FLAGS for the measured processes")
+    p.add_argument("--one", choices=MEASUREMENTS, help=argparse.SUPPRESS)  # the child process
+    args = p.parse_args(argv)
+    if args.one:
+        print("RESULT=" + json.dumps(_measure(args.one)), flush=True)
+        return 0
+
+    env = {**os.environ, "JAX_ENABLE_COMPILATION_CACHE": "false", "JAX_PLATFORMS": "cpu"}
+    env["XLA_FLAGS"] = args.xla_flags
+    env["PYTHONPATH"] = os.pathsep.join([str(HERE), env.get("PYTHONPATH", "")])
+    results = {
+        "load_before": os.getloadavg(),
+        "cpus": os.cpu_count(),
+        "xla_flags": args.xla_flags,
+        "measurements": [],
+    }
+    for name in args.only:
+        r = subprocess.run(
+            [sys.executable, __file__, "--one", name],
+            env=env, capture_output=True, text=True, timeout=900,
+        )  # fmt: skip
+        lines = [x for x in r.stdout.splitlines() if x.startswith("RESULT=")]
+        if r.returncode != 0 or not lines:
+            raise RuntimeError(f"{name} failed:\n{r.stderr[-3000:]}")
+        results["measurements"].append(json.loads(lines[-1][len("RESULT=") :]))
+    results["load_after"] = os.getloadavg()
+    args.out.mkdir(parents=True, exist_ok=True)
+    name = "compile_times.json" if not args.xla_flags else "compile_times_flags.json"
+    (args.out / name).write_text(json.dumps(results, indent=2))
+
+    print(
+        f"XLA_FLAGS={args.xla_flags!r}; load average before {results['load_before']}, after "
+        f"{results['load_after']} ({results['cpus']} CPUs)"
+    )
+    head = f"{'measurement':16s} {'call':24s} {'wall s':>8s} {'trace':>7s} {'lower':>7s} "
+    print(head + f"{'xla':>7s} {'#xla':>5s}  largest XLA compiles [s]")
+    for m in results["measurements"]:
+        print(f"{m['measurement']:16s} {'import jaxdelay':24s} {m['import_s']:8.2f}")
+        for c in m["calls"]:
+            top = ", ".join(f"{n} {s}" for n, s in c["largest_xla"][:3])
+            print(
+                f"{'':16s} {c['call']:24s} {c['wall_s']:8.2f} {c['trace_s']:7.2f} "
+                f"{c['lower_s']:7.2f} {c['xla_s']:7.2f} {c['n_xla_compiles']:5d}  {top}"
+            )
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
