@@ -6,11 +6,12 @@ cache from an earlier run hides a compile:
 * ``simulate``: the first ``jd.simulate`` of the paper PID loop (``_problems.paper_loop``: 20 s,
   tau = 0.2 s, adaptive Rodas4 at the default rtol 1e-6, 201 output times), then the same call
   again (compiled; the difference is the compile);
-* ``design_metrics`` / ``design_grad``: the first ``PDDesign.metrics`` and the first
-  ``jax.grad`` of ``PDDesign.loss`` for the README's planar 2-link arm (tau = 0.05 s, 1 s at
+* ``design_metrics`` / ``design_grad``: the first ``DesignProblem.metrics`` and the first
+  ``jax.grad`` of ``DesignProblem.loss`` for the README's planar 2-link arm (tau = 0.05 s, 1 s at
   dt = 4 ms, fixed-step ROS2 as the design layer uses), then again;
 * ``sweep_new_size``: ``delay_sweep`` of the paper design over 8 delays (compiles), then over 12
-  delays (a batch size not seen before), then 12 again.
+  delays (a batch size not seen before), then over 14 (the sweep pads batches to powers of two,
+  so 12 and 14 share the bucket of 16).
 
 For every call it records wall time and where the compile time went, from ``jax.monitoring``'s
 compile events: tracing (Python -> jaxpr), lowering (jaxpr -> MLIR) and XLA's backend compile,
@@ -100,7 +101,7 @@ def _two_link_design():
     import jax.numpy as jnp
 
     import jaxdelay as jd
-    from jaxdelay.design import pd_design
+    from jaxdelay.design import DesignProblem, Tracking
 
     chain = jd.OpenChain(  # the README's planar 2-link arm in the vertical plane
         "RR", axes=[[0, 0, 1]] * 2, link_vectors=[[0.5, 0, 0], [0.4, 0, 0]],
@@ -110,20 +111,20 @@ def _two_link_design():
     plant = jd.Plant(chain, motors)
     q0 = jnp.array([0.3, 0.4])
     step = jd.reference.JointStep(q0, q0 + 0.1, 0.1)
-    design = pd_design(plant, step, 0.05, 1.0, 4e-3, 0.1)
-    return design, {"Kp": jnp.full(2, 80.0), "Kv": jnp.full(2, 2.0)}
+    problem = DesignProblem(plant, step, 0.05, 1.0, 4e-3, (Tracking(0.1),))
+    return problem, jd.control.DelayedPD(jnp.full(2, 80.0), jnp.full(2, 2.0))
 
 
 def _design_metrics(log):
-    design, gains = _two_link_design()
-    return [log.call(f"{k} metrics", lambda: design.metrics(gains)) for k in ("first", "second")]
+    problem, pd = _two_link_design()
+    return [log.call(f"{k} metrics", lambda: problem.metrics(pd)) for k in ("first", "second")]
 
 
 def _design_grad(log):
     import jax
 
-    design, gains = _two_link_design()
-    grad = lambda: jax.grad(design.loss)(gains)  # noqa: E731  (as a user writes it)
+    problem, pd = _two_link_design()
+    grad = lambda: jax.grad(problem.loss)(pd)  # noqa: E731  (as a user writes it)
     return [log.call(f"{k} grad", grad) for k in ("first", "second")]
 
 
@@ -131,11 +132,12 @@ def _sweep_new_size(log):
     import numpy as np
     from design import problem
 
-    from jaxdelay.sweep import delay_sweep
+    from jaxdelay.design.sweep import delay_sweep
 
     _, _, design, gains = problem()
     out = []
-    for label, n in (("8 delays (first)", 8), ("12 delays (new size)", 12), ("12 delays", 12)):
+    sizes = (("8 delays (first)", 8), ("12 delays (new size)", 12), ("14 delays", 14))
+    for label, n in sizes:
         taus = np.linspace(0.0, 0.2, n)
         out.append(log.call(label, lambda t=taus: delay_sweep(design, gains, t, shard=False)))
     return out

@@ -31,7 +31,7 @@ print("PROBE=" + json.dumps({"Kp": np.asarray(formula["Kp"]).tolist(),
                              "Kv": np.asarray(formula["Kv"]).tolist()}))
 """,
     "03_delay_sweeps": """
-lin0 = jd.linearize(design.with_delay(0.0).loop(gains))
+lin0 = design.problem.linearize(jd.control.DelayedPD(gains["Kp"], gains["Kv"]))
 print("PROBE=" + json.dumps({
     "taus": np.asarray(taus).tolist(),
     "abscissa": np.asarray(sweep["abscissa"]).tolist(),

@@ -8,8 +8,9 @@ import numpy as np
 import pytest
 from _paper_tables import TABLE2, TABLE3, TABLE4, motor, pi_block_top, prismatic_H_ii
 
-from jaxdelay.cli import main
-from jaxdelay.report import Report, Row, Section
+from jaxdelay.app.cli import main
+from jaxdelay.app.report import Report
+from jaxdelay.document import Row, Section
 
 
 @pytest.fixture(scope="module")
@@ -179,16 +180,20 @@ def test_simulation_section_short(tmp_path):
     t1, dt, tau = 1.5, 5e-3, 0.2
     sec = simulation_section(
         jd.paper_plant(),
-        jd.model.PAPER_Q0,
-        tmp_path,
+        jd.paper.PAPER_Q0,
         tau=tau,
         t_joint=t1,
         t_path=1.0,
         dt=dt,
         check_tolerance=False,
     )
+    from jaxdelay.app.report import figure_path
+
+    report = Report("test")
+    report.add(sec)
+    report.write(tmp_path)
     for fig in sec.figures:
-        assert (tmp_path / fig).stat().st_size > 10_000
+        assert (tmp_path / figure_path(fig)).stat().st_size > 10_000
     assert (tmp_path / "simulation.npz").exists()
     rms = {(r[0], r[1], r[2]): np.asarray(r[3:]) for r in sec.tables[0].rows}
     proposed = "proposed (eqs. 17+20)"

@@ -23,26 +23,28 @@ SCRIPT = """
 import jax, jax.numpy as jnp, numpy as np
 jax.config.update("jax_enable_x64", True)  # before any array is made
 assert len(jax.devices()) == 4, jax.devices()
-from jaxdelay.design import pd_design
-from jaxdelay.model import DCMotors, OpenChain, Plant, paper_motors
+from jaxdelay.control import DelayedPD
+from jaxdelay.design import DesignProblem, Tracking
+from jaxdelay.design.sweep import _delay_metrics, batch_sharding, delay_sweep, shard_batch
+from jaxdelay.model import DCMotors, OpenChain, Plant
+from jaxdelay.paper import paper_motors
 from jaxdelay.reference import JointStep
-from jaxdelay.sweep import _delay_metrics, batch_sharding, delay_sweep, shard_batch
 chain = OpenChain("P", axes=[[1, 0, 0]], link_vectors=[[0.1, 0, 0]], com=[[0.05, 0, 0]],
                   masses=[0.5], gravity=(0, 0, 0))
 m = paper_motors()
 motor = DCMotors(**{k: getattr(m, k)[:1] for k in ("R_R", "J_M", "N_v", "C_M", "C_E", "N_m")})
-d = pd_design(Plant(chain, motor), JointStep([0.0], [0.01], 0.1), 0.05, 0.5, 4e-3, 0.01,
-              x0=jnp.zeros(2))
-g = {"Kp": 30.0 * motor.back_emf_gain(), "Kv": 0.02 * motor.back_emf_gain()}
+d = DesignProblem(Plant(chain, motor), JointStep([0.0], [0.01], 0.1), 0.05, 0.5, 4e-3,
+                  (Tracking(0.01),), x0=jnp.zeros(2))
+g = DelayedPD(30.0 * motor.back_emf_gain(), 0.02 * motor.back_emf_gain())
 taus = np.linspace(0.0, 0.1, 3)  # padded to 4: one delay per device (see the module docstring)
-a = delay_sweep(d, g, taus, shard=True)
-b = delay_sweep(d, g, taus, shard=False)
+a = delay_sweep(d, g, taus, shard=True).metrics.to_dict()
+b = delay_sweep(d, g, taus, shard=False).metrics.to_dict()
 for k in a:
     np.testing.assert_allclose(a[k], b[k], rtol=1e-12, atol=1e-15)
 placed, size = shard_batch(taus, batch_sharding())
 out = _delay_metrics(d, g, placed, None, batch_sharding())
-assert size == 3 and out["abscissa"].shape == (4,)
-assert len(out["abscissa"].sharding.device_set) == 4
+assert size == 3 and out.abscissa.shape == (4,)
+assert len(out.abscissa.sharding.device_set) == 4
 print("SHARDED-OK")
 """
 
