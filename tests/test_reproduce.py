@@ -1,4 +1,5 @@
-"""`jaxdelay reproduce`: report files, structure and the key printed-vs-computed verdicts."""
+"""`jaxdelay reproduce`: the report's numbers against the paper's tables re-read by hand, closed
+forms and an independent scipy solution; every verdict against its computed/printed ratio."""
 
 import json
 import math
@@ -74,7 +75,8 @@ def test_actuator_rows_are_eq7_on_table2_beside_table3(report_json):
     # actuator 4's b2 = C_M / (N_v J_M R_R) needs N_v = C_M / (b2 J_M R_R) ~ 974 instead of 994
     note = rows["actuator 4 b2"]["note"]
     nv = float(re.search(r"N_v = ([0-9.]+) instead of 994", note).group(1))
-    assert nv == pytest.approx(TABLE2["C_M"][3] / (TABLE3["b2"][3] * 6.5e-6 * 2.1), rel=1e-3)
+    R, J, _, CM, _, _ = motor(3)
+    assert nv == pytest.approx(CM / (TABLE3["b2"][3] * J * R), rel=1e-3)
 
 
 def test_gain_rows_are_eq19_by_hand(report_json):
