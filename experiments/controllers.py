@@ -101,8 +101,9 @@ def main(argv=None):
     stable_train = jdd.DesignProblem(plant, reference, TAU, 2.0, 4e-3, (*tracking, STABILITY))
     designs = [(name, name, start, param, train) for name, (start, param) in starts(plant).items()]
     ct_start, ct_param = starts(plant)["computed torque"]
-    designs.append(("computed torque + stability", "computed torque", ct_start, ct_param,
-                    stable_train))  # fmt: skip
+    designs.append(
+        ("computed torque + stability", "computed torque", ct_start, ct_param, stable_train)
+    )
     training = {}
     for name, law, start, param, problem in designs:
         t0 = time.perf_counter()

@@ -80,10 +80,23 @@ def test_typed_terms_give_the_numbers_of_the_dict_based_design(slide):
     np.testing.assert_allclose(float(problem.loss(pd)), expected, rtol=1e-12)
     # the deprecated dict wrapper builds the same terms, in the order of LOSS_TERMS
     design = jdd.pd_design(
-        slide, REF, 0.05, 1.0, 2e-3, 0.01, x0=jnp.zeros(2), weights=weights, u_scale=0.3,
-        u_max=0.005, abscissa_target=50.0, t_final=1e-3, alpha=1.0, beta=3.0, fts_target=0.5,
+        slide,
+        REF,
+        0.05,
+        1.0,
+        2e-3,
+        0.01,
+        x0=jnp.zeros(2),
+        weights=weights,
+        u_scale=0.3,
+        u_max=0.005,
+        abscissa_target=50.0,
+        t_final=1e-3,
+        alpha=1.0,
+        beta=3.0,
+        fts_target=0.5,
         N=12,
-    )  # fmt: skip
+    )
     for ours, theirs in zip(problem.terms, design.problem.terms, strict=True):
         assert type(ours) is type(theirs) and ours.weight == theirs.weight
         for a, b in zip(jax.tree.leaves(ours), jax.tree.leaves(theirs), strict=True):
@@ -212,8 +225,9 @@ def test_bad_parametrization_or_term_names_the_parameter(make, match):
 def test_bad_problem_input_names_the_parameter(slide, kwargs, match):
     args = {"tau": 0.05, "t1": 1.0, "dt": 4e-3, "terms": (jdd.Tracking(0.01),), **kwargs}
     with pytest.raises(ValueError, match=match):
-        jdd.DesignProblem(slide, REF, args.pop("tau"), args.pop("t1"), args.pop("dt"),
-                          args.pop("terms"), **args)  # fmt: skip
+        jdd.DesignProblem(
+            slide, REF, args.pop("tau"), args.pop("t1"), args.pop("dt"), args.pop("terms"), **args
+        )
     problem = jdd.DesignProblem(slide, REF, 0.05, 1.0, 4e-3, (jdd.Tracking(0.01),))
     with pytest.raises(ValueError, match="controller must be"):
         jdd.learn(problem, {"Kp": 1.0, "Kv": 1.0}, progress=False)

@@ -34,8 +34,9 @@ def plant():
 @pytest.fixture(scope="module")
 def problem(plant):
     terms = (jdd.Tracking(0.01), jdd.Theorem1Margin(1.0, 3.0, weight=0.0))
-    return jdd.DesignProblem(plant, JointStep([0.0], [0.01], 0.1), 0.05, 1.0, 4e-3, terms,
-                             x0=jnp.zeros(2))  # fmt: skip
+    return jdd.DesignProblem(
+        plant, JointStep([0.0], [0.01], 0.1), 0.05, 1.0, 4e-3, terms, x0=jnp.zeros(2)
+    )
 
 
 def _pd(plant, bandwidth, kv=0.02):
@@ -84,8 +85,9 @@ def test_delay_sweep_against_closed_form_critical_delay_and_one_at_a_time(proble
     # Theorem 1's horizon, ln(beta / (alpha (1 + tau))) / lambda_max(A0 + A0^T + A1^T A1 + I),
     # from its formula; Pi does not depend on tau
     lam = np.linalg.eigvalsh(A0.T + A0 + A1.T @ A1 + np.eye(2)).max()
-    np.testing.assert_allclose(out.metrics.theorem1_horizon, np.log(3 / (1 + taus)) / lam,
-                               rtol=1e-9)  # fmt: skip
+    np.testing.assert_allclose(
+        out.metrics.theorem1_horizon, np.log(3 / (1 + taus)) / lam, rtol=1e-9
+    )
     # compiled once: the same call, and 12 delays (the same bucket of 16), do not retrace
     before = sweep.trace_counts["delay_sweep"]
     again = delay_sweep(problem, pd, taus)

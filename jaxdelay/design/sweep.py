@@ -209,8 +209,9 @@ def critical_delays(problem, controllers) -> np.ndarray:
 
 
 @eqx.filter_jit
-def _reoptimize(problem, controller, parametrization, taus, steps, learning_rate, clip_norm,
-                sharding):  # fmt: skip
+def _reoptimize(
+    problem, controller, parametrization, taus, steps, learning_rate, clip_norm, sharding
+):
     trace_counts["reoptimize_per_delay"] += 1
 
     def one(tau):
@@ -244,6 +245,8 @@ def reoptimize_per_delay(
     deprecated PDDesign). Returns a :class:`~jaxdelay.optimize.ScanResult` batched over the
     delays (numpy): ``params`` the controllers with leaves ``(T, ...)`` (with a PDDesign:
     ``{"Kp": (T, n), "Kv": (T, n)}``), ``best_loss`` ``(T,)``, ``losses`` ``(T, steps)``.
+    The parametrisation is static: define a ``Leaves``/``DerivativeTime`` selector once (not a
+    new lambda per call) so that a repeated call reuses the compilation.
     """
     problem, controller, legacy = _typed(problem, initial)
     if parametrization is None:
@@ -255,8 +258,16 @@ def reoptimize_per_delay(
     problem = problem.with_max_delay(float(t.max()))
     sharding = batch_sharding() if shard else None
     placed, size = shard_batch(t, sharding)
-    res = _reoptimize(problem, controller, parametrization, placed, int(steps),
-                      float(learning_rate), float(clip_norm), sharding)  # fmt: skip
+    res = _reoptimize(
+        problem,
+        controller,
+        parametrization,
+        placed,
+        int(steps),
+        float(learning_rate),
+        float(clip_norm),
+        sharding,
+    )
     res = to_host(res, size)
     if legacy:
         res = eqx.tree_at(lambda r: r.params, res, {"Kp": res.params.Kp, "Kv": res.params.Kv})
