@@ -19,12 +19,19 @@ from jax import Array
 from jaxdelay.control.base import AbstractController
 from jaxdelay.model.plant import Plant, join_state, split_state
 from jaxdelay.reference.base import AbstractReference
-from jaxdelay.solver import RESULTS, ROS2, SolverFailedError, solve_dde
+from jaxdelay.solver import solve_dde
+from jaxdelay.solver.solution import raise_if_failed
 
 #: a loop state component beyond this (SI units: rad, m, rad/s, m/s, A) counts as diverged. The
 #: paper's robot moves O(0.01-1) rad or m at O(1-100) rad/s with currents of O(1-10) A, so 1e8 is
 #: six orders of magnitude past any state a stable loop reaches, and far below float64 overflow.
 DIVERGENCE_BOUND = 1e8
+
+
+def rest_state(reference: AbstractReference, t=0.0) -> Array:
+    """The plant state at rest on the reference at time ``t``: x = (q_r(t), 0), ``(2n,)``."""
+    q_r = reference(t).q
+    return join_state(q_r, jnp.zeros_like(q_r))
 
 
 class ClosedLoop(eqx.Module):
@@ -98,12 +105,7 @@ class Simulation(eqx.Module):
 
     def raise_if_failed(self) -> Simulation:
         """On the host: raise :class:`jaxdelay.SolverFailedError` if the solve failed."""
-        code = int(jnp.max(self.result))
-        if code != RESULTS.SUCCESSFUL:
-            raise SolverFailedError(
-                f"simulation failed: {RESULTS.describe(code)} (first diverged state at "
-                f"t = {float(jnp.min(self.divergence_time))} s)"
-            )
+        raise_if_failed(self.result, self.divergence_time, what="simulation")
         return self
 
 
@@ -136,9 +138,10 @@ def simulate(
             ``t_j + k tau``), right for the paper's stiff actuators and for non-stiff arms alike.
             A number: fixed steps of that size [s] with ``method``.
         x0: ``(2n,)`` plant state held for t <= 0; default: at rest on the reference at t = 0.
-        method: fixed steps only: ``"ros2"`` (default; L-stable, order 2), ``"ros2-frozen"``
-            (the same with the loop's Jacobian frozen at the initial state: cheaper steps),
-            ``"rk4"`` (explicit; only for non-stiff plants), or a stepper instance.
+        method: fixed steps only: a stepper instance or its name (see
+            :data:`jaxdelay.solver.METHODS`): ``"ros2"`` (default; L-stable, order 2),
+            ``"ros2-frozen"`` (``ROS2(frozen=True)``: the loop's Jacobian frozen at the initial
+            state, cheaper steps), ``"rk4"`` (explicit; only for non-stiff plants).
         rtol, atol: adaptive steps: tolerances (defaults ``1e-6`` and ``1e-9`` in the state's
             units, m, rad, m/s, rad/s).
         saveat: adaptive steps: ``(K,)`` output times in ``[0, t1]``; default: the steps taken
@@ -157,7 +160,7 @@ def simulate(
     loop = ClosedLoop(plant, controller, reference)
     n = plant.n
     if x0 is None:
-        x0 = join_state(reference(0.0).q, jnp.zeros(n))
+        x0 = rest_state(reference)
     x0 = jnp.asarray(x0, dtype=jnp.result_type(float))
     if x0.shape != (2 * n,):
         raise ValueError(f"x0 must have shape ({2 * n},); got {x0.shape}")
@@ -179,11 +182,15 @@ def simulate(
             divergence_bound=divergence_bound,
         )
         return _post_process(loop, sol.ts, sol.xs, y0, sol, sol.dense)
-    method = "ros2" if method is None else method
-    if method == "ros2-frozen":
-        method = ROS2(jacobian=jax.jacfwd(lambda y: loop(0.0, y, y0))(y0))
     sol = solve_dde(
-        loop, y0, tau, t1, dt, method=method, max_delay=max_delay, divergence_bound=divergence_bound
+        loop,
+        y0,
+        tau,
+        t1,
+        dt,
+        method="ros2" if method is None else method,
+        max_delay=max_delay,
+        divergence_bound=divergence_bound,
     )
     return _post_process(loop, sol.ts, sol.xs, y0, sol, None)
 

@@ -49,7 +49,7 @@ from jaxdelay.objectives import control_effort, tracking_error, voltage_excess
 from jaxdelay.optimize import OptimizeResult, minimize
 from jaxdelay.reference.base import AbstractReference
 from jaxdelay.stability import fts, fts_hinge, spectral_abscissa, state_weight, theorem1
-from jaxdelay.stability.validate import check_delay, check_positive
+from jaxdelay.validate import check_delay, check_positive
 
 __all__ = [
     "LOSS_TERMS",
@@ -263,8 +263,8 @@ def pd_design(
     if not isinstance(reference, AbstractReference):
         raise ValueError(f"reference must be a jaxdelay reference; got {type(reference).__name__}")
     n = plant.n
-    tau = float(check_delay(tau))
-    t1, dt = float(check_positive(t1, "t1")), float(check_positive(dt, "dt"))
+    tau = float(check_delay("tau", tau))
+    t1, dt = float(check_positive("t1", t1, shape=())), float(check_positive("dt", dt, shape=()))
     if dt > t1:
         raise ValueError(f"dt must be <= t1; got dt = {dt}, t1 = {t1}")
     try:
@@ -287,8 +287,8 @@ def pd_design(
             raise ValueError(f"weights[{k!r}] must be a finite number >= 0; got {w!r}")
     if not any(float(w) > 0 for w in weights.values()):
         raise ValueError(f"at least one weight must be > 0; got {weights}")
-    check_delay(t_final, "t_final")
-    check_delay(abscissa_target, "abscissa_target")
+    check_delay("t_final", t_final)
+    check_delay("abscissa_target", abscissa_target)
     if isinstance(N, bool) or not isinstance(N, int | np.integer) or N < 4:
         raise ValueError(f"N must be an integer >= 4; got {N!r}")
     max_delay = tau if max_delay is None else float(max_delay)
@@ -305,10 +305,10 @@ def pd_design(
         scale=jnp.asarray(scale),
         tau=jnp.asarray(tau),
         x0=x0,
-        u_scale=check_positive(u_scale, "u_scale"),
-        u_max=check_positive(u_max, "u_max"),
-        alpha=check_positive(alpha, "alpha"),
-        beta=check_positive(beta, "beta"),
+        u_scale=check_positive("u_scale", u_scale, shape=()),
+        u_max=check_positive("u_max", u_max, shape=()),
+        alpha=check_positive("alpha", alpha, shape=()),
+        beta=check_positive("beta", beta, shape=()),
         t_final=jnp.asarray(float(t_final)),
         abscissa_target=jnp.asarray(float(abscissa_target)),
         t1=t1,
@@ -316,7 +316,7 @@ def pd_design(
         weights=tuple(sorted((k, float(w)) for k, w in weights.items() if float(w) > 0)),
         N=int(N),
         max_delay=max_delay,
-        fts_target=float(check_positive(fts_target, "fts_target")),
+        fts_target=float(check_positive("fts_target", fts_target, shape=())),
     )
 
 

@@ -51,8 +51,7 @@ import jax
 import jax.numpy as jnp
 from jax import Array
 
-from jaxdelay.closed_loop import ClosedLoop
-from jaxdelay.model.plant import join_state
+from jaxdelay.closed_loop import ClosedLoop, rest_state
 from jaxdelay.reference.base import AbstractReference
 
 __all__ = [
@@ -140,8 +139,7 @@ def held_loop(loop: ClosedLoop, t) -> ClosedLoop:
 
 def nominal_state(loop: ClosedLoop, t=0.0) -> Array:
     """y = (x, z) at rest on the reference at time ``t``: x = (q_r(t), 0), z = 0; ``(m,)``."""
-    q_r = loop.reference(t).q
-    x = join_state(q_r, jnp.zeros_like(q_r))
+    x = rest_state(loop.reference, t)
     return jnp.concatenate([x, jnp.zeros(loop.controller.state_size, dtype=x.dtype)])
 
 

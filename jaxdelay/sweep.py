@@ -27,7 +27,7 @@ from jaxdelay.linearization import linearize
 from jaxdelay.optimize import ScanResult, minimize_scan
 from jaxdelay.stability import critical_delay
 from jaxdelay.stability.charts import GainChart, gain_chart
-from jaxdelay.stability.validate import check_grid
+from jaxdelay.validate import check_grid
 
 __all__ = [
     "batch_sharding",

@@ -226,7 +226,7 @@ RAISES = [
     ("solve_dde: vector field of another shape", "ValueError with both shapes",
      _solve(vf=lambda t, x, xd, a: jnp.zeros(2)), ValueError, r"must return shape \(1,\)"),
     ("solve_dde: unknown method", "ValueError listing the methods",
-     _solve(method="euler"), ValueError, r"method must be one of \['rk4', 'ros2'\]"),
+     _solve(method="euler"), ValueError, r"method must be one of \['rk4', 'ros2', 'ros2-frozen'\]"),
     ("solve_dde: divergence_bound <= 0", "ValueError naming it",
      _solve(divergence_bound=0.0), ValueError, r"divergence_bound must be > 0"),
     ("simulate: dt larger than the horizon", "ValueError: dt must be <= t1 - t0",

@@ -17,7 +17,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax import Array
 
-from jaxdelay.model._checks import check_finite, check_positive, check_vector
+from jaxdelay.validate import check_finite, check_positive, check_vector
 
 
 class ReferenceSample(NamedTuple):

@@ -28,8 +28,8 @@ from __future__ import annotations
 import jax.numpy as jnp
 from jax import Array
 
-from jaxdelay.model._checks import check_finite, check_positive, check_vector
 from jaxdelay.model.actuator import DCMotors
+from jaxdelay.validate import check_finite, check_positive, check_vector
 
 
 def effective_inertia(H_diag: Array, motors: DCMotors) -> Array:

@@ -32,7 +32,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax import Array
 
-from jaxdelay.model._checks import (
+from jaxdelay.validate import (
     check_array,
     check_finite,
     check_positive,

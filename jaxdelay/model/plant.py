@@ -21,9 +21,9 @@ import jax
 import jax.numpy as jnp
 from jax import Array
 
-from jaxdelay.model._checks import check_finite, check_vector, is_concrete
 from jaxdelay.model.actuator import DCMotors
 from jaxdelay.model.chain import OpenChain
+from jaxdelay.validate import check_finite, check_vector, is_concrete
 
 
 def split_state(x: Array) -> tuple[Array, Array]:

@@ -20,10 +20,10 @@ import jax
 import jax.numpy as jnp
 from jax import Array
 
-from jaxdelay.model._checks import check_array, check_finite
 from jaxdelay.model.chain import OpenChain
 from jaxdelay.reference.base import AbstractReference
 from jaxdelay.solver.history import hermite
+from jaxdelay.validate import check_array, check_finite
 
 
 class LoopPath(eqx.Module):

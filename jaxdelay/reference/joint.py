@@ -5,8 +5,8 @@ from __future__ import annotations
 import jax.numpy as jnp
 from jax import Array
 
-from jaxdelay.model._checks import check_finite, check_vector
 from jaxdelay.reference.base import AbstractReference
+from jaxdelay.validate import check_finite, check_vector
 
 
 def _vec(name, value, n=None):

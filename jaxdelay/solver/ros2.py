@@ -6,6 +6,7 @@ import math
 from collections.abc import Callable
 from typing import ClassVar
 
+import equinox as eqx
 import jax
 import jax.numpy as jnp
 import jax.scipy.linalg as jsl
@@ -39,7 +40,13 @@ class ROS2(AbstractStepper):
     With ``jacobian`` given (an ``(n, n)`` array, e.g. the Jacobian at a nominal point), ``J``
     is that fixed matrix instead: still order 2 (a W-method), and stable as long as ``J``
     captures the stiff modes; each step then costs two vector-field evaluations and one small
-    LU, and reverse mode no longer differentiates a Jacobian.
+    LU, and reverse mode no longer differentiates a Jacobian. ``frozen=True`` takes that fixed
+    ``J`` from the problem itself: ``d f(t0, z, x(t0 - tau)) / dz`` at ``z = x(t0)``, computed
+    once per solve (:meth:`init`); ``solve_dde(method="ros2-frozen")`` is this stepper.
+
+    Args:
+        jacobian: a fixed ``(n, n)`` Jacobian, or ``None``.
+        frozen: fix ``J`` at the initial state (exclusive with ``jacobian``).
     """
 
     order: ClassVar[int] = 2
@@ -47,6 +54,17 @@ class ROS2(AbstractStepper):
     #: delayed states by linear interpolation: the Hermite cubic overshoots on stiff components
     linear_history: ClassVar[bool] = True
     jacobian: jax.Array | None = None
+    frozen: bool = eqx.field(static=True, default=False)
+
+    def __check_init__(self):
+        if self.frozen and self.jacobian is not None:
+            raise ValueError("ROS2: give either jacobian= or frozen=True, not both")
+
+    def init(self, vector_field, args, t0, x0, x0_delayed):
+        if not self.frozen:
+            return self
+        jac = jax.jacfwd(lambda z: vector_field(t0, z, x0_delayed, args))(x0)
+        return ROS2(jacobian=jac)
 
     def step(
         self,

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import enum
+
 import equinox as eqx
 import jax
 import jax.numpy as jnp
@@ -16,10 +18,11 @@ __all__ = [
     "SolverFailedError",
     "diverged",
     "divergence_flags",
+    "raise_if_failed",
 ]
 
 
-class RESULTS:
+class RESULTS(enum.IntFlag):
     """Bit flags stored in :attr:`Solution.result` (``0`` means success).
 
     - ``SUCCESSFUL = 0``: every stored state is finite and the delay was in range.
@@ -36,7 +39,10 @@ class RESULTS:
     - ``MAX_STEPS_REACHED = 16`` (adaptive steps): ``max_steps`` step attempts did not reach
       ``t1``; the solution is valid up to the last accepted step.
 
-    Flags combine with bitwise or, e.g. ``3`` = both.
+    Flags combine with bitwise or (``3`` = both of the first two; ``RESULTS(3)`` names them),
+    which is why this is an :class:`enum.IntFlag` and not an ``eqx.Enumeration``: an
+    Enumeration holds one value per run, and a solve can fail in several ways at once. The
+    stored ``result`` is a plain int32 array, so it is batched by ``vmap`` like any field.
     """
 
     SUCCESSFUL = 0
@@ -49,21 +55,19 @@ class RESULTS:
     @staticmethod
     def describe(code: int) -> str:
         """Human-readable description of a result code."""
-        code = int(code)
-        if code == 0:
+        flags = RESULTS(int(code))
+        if flags == RESULTS.SUCCESSFUL:
             return "successful"
-        parts = []
-        if code & RESULTS.DIVERGED:
-            parts.append("diverged (non-finite state)")
-        if code & RESULTS.DELAY_OUT_OF_RANGE:
-            parts.append("delay outside [0, max_delay] (clipped)")
-        if code & RESULTS.BOUND_EXCEEDED:
-            parts.append("diverged (state beyond divergence_bound)")
-        if code & RESULTS.HISTORY_OVERFLOW:
-            parts.append("delayed state older than the stored history (raise history_steps)")
-        if code & RESULTS.MAX_STEPS_REACHED:
-            parts.append("max_steps reached before t1 (raise max_steps or loosen rtol)")
-        return ", ".join(parts)
+        return ", ".join(_DESCRIPTIONS[flag] for flag in RESULTS if flag and flag in flags)
+
+
+_DESCRIPTIONS = {
+    RESULTS.DIVERGED: "diverged (non-finite state)",
+    RESULTS.DELAY_OUT_OF_RANGE: "delay outside [0, max_delay] (clipped)",
+    RESULTS.BOUND_EXCEEDED: "diverged (state beyond divergence_bound)",
+    RESULTS.HISTORY_OVERFLOW: "delayed state older than the stored history (raise history_steps)",
+    RESULTS.MAX_STEPS_REACHED: "max_steps reached before t1 (raise max_steps or loosen rtol)",
+}
 
 
 def diverged(x, bound) -> jax.Array:
@@ -166,15 +170,26 @@ class Solution(eqx.Module):
         solutions (fails if any batch member failed). Returns ``self`` so it can be
         chained: ``sol = solve_dde(...).raise_if_failed()``.
         """
-        result = np.asarray(self.result)
-        if np.any(result != RESULTS.SUCCESSFUL):
-            bad = np.flatnonzero(result.reshape(-1) != 0)
-            first = int(bad[0])
-            code = int(result.reshape(-1)[first])
-            t_div = float(np.asarray(self.divergence_time).reshape(-1)[first])
-            where = "" if result.ndim == 0 else f" ({bad.size} of {result.size} batch members)"
-            raise SolverFailedError(
-                f"solve_dde failed{where}: {RESULTS.describe(code)}; first diverged state "
-                f"at t = {t_div} (inf = none)."
-            )
+        raise_if_failed(self.result, self.divergence_time, what="solve_dde")
         return self
+
+
+def raise_if_failed(result, divergence_time, *, what: str) -> None:
+    """On the host: raise :class:`SolverFailedError` if any ``result`` code is not success.
+
+    ``result`` and ``divergence_time`` are batched alike (any shape); the message names
+    ``what`` failed, the first failed member's :class:`RESULTS` flags and divergence time, and
+    how many batch members failed.
+    """
+    result = np.asarray(result)
+    if np.all(result == RESULTS.SUCCESSFUL):
+        return
+    bad = np.flatnonzero(result.reshape(-1) != RESULTS.SUCCESSFUL)
+    first = int(bad[0])
+    code = int(result.reshape(-1)[first])
+    t_div = float(np.broadcast_to(np.asarray(divergence_time), result.shape).reshape(-1)[first])
+    where = "" if result.ndim == 0 else f" ({bad.size} of {result.size} batch members)"
+    raise SolverFailedError(
+        f"{what} failed{where}: {RESULTS.describe(code)}; first diverged state "
+        f"at t = {t_div} (inf = none)."
+    )

@@ -6,6 +6,7 @@ Adaptive steps (``dt=None``, tolerances ``rtol``, ``atol``): :mod:`jaxdelay.solv
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Callable
 from typing import Any
@@ -15,17 +16,43 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from jaxdelay.validate import (
+    check_delay,
+    check_int,
+    check_static_float,
+    is_concrete,
+    warn_if_float32,
+)
+
 from .adaptive import adaptive_solve
 from .history import ConstantHistory, RingHistory
 from .rk4 import RK4
 from .ros2 import ROS2
 from .solution import RESULTS, Solution, diverged, divergence_flags
 from .stepper import AbstractStepper
-from .validate import check_adaptive_options, check_divergence_bound, check_inputs
 
-__all__ = ["solve_dde", "METHODS"]
+__all__ = ["METHODS", "solve_dde", "stepper_for"]
 
-METHODS: dict[str, type[AbstractStepper]] = {"rk4": RK4, "ros2": ROS2}
+#: the fixed-step methods by name: the one place where a ``method=`` string becomes a stepper
+METHODS: dict[str, Callable[[], AbstractStepper]] = {
+    "rk4": RK4,
+    "ros2": ROS2,
+    "ros2-frozen": functools.partial(ROS2, frozen=True),
+}
+
+
+def stepper_for(method: str | AbstractStepper | None) -> AbstractStepper:
+    """The fixed-step stepper for ``method``: a stepper instance, a name of :data:`METHODS`,
+    or ``None`` (RK4)."""
+    if isinstance(method, AbstractStepper):
+        return method
+    if method is None:
+        return RK4()
+    if not isinstance(method, str) or method not in METHODS:
+        raise ValueError(
+            f"method must be one of {sorted(METHODS)} or a stepper instance, got {method!r}."
+        )
+    return METHODS[method]()
 
 
 def _floats_to_arrays(tree):
@@ -62,6 +89,7 @@ def _solve(
     t_m1 = jnp.asarray(t0 - h, dtype)
     x_m1, f_m1 = jax.jvp(past, (t_m1,), (jnp.ones_like(t_m1),))
     x_m1, f_m1 = jnp.asarray(x_m1, dtype), jnp.asarray(f_m1, dtype)
+    stepper = stepper.init(vector_field, args, jnp.asarray(t0, dtype), x0, past(t0 - tau_c))
     xb0 = jnp.zeros((buffer_size, n), dtype)
     n_seg = -(-n_steps // segment)
 
@@ -191,6 +219,154 @@ def _solve_adaptive(
     )
 
 
+# --- argument checks (host side, before compiling) ------------------------------------
+
+
+def _check_divergence_bound(bound) -> float:
+    """``None`` (no bound: only non-finite states count as divergence) or a float > 0."""
+    if bound is None:
+        return math.inf
+    return check_static_float("divergence_bound", bound, positive=True)
+
+
+def _check_inputs(
+    vector_field: Callable,
+    history,
+    tau,
+    t1,
+    dt,
+    args,
+    method: str,
+    t0,
+    max_delay,
+):
+    """Validate the arguments; return ``(t0, t1, dt, max_delay, n, dtype)`` as host values.
+
+    Raises:
+        ValueError: naming the offending argument (see :func:`solve_dde`).
+    """
+    adaptive = dt is None
+    if adaptive:
+        if method not in (None, "rodas4"):
+            raise ValueError(
+                f"method={method!r} is a fixed-step method: give dt, or leave method=None "
+                "(adaptive Rodas4, error-controlled by rtol and atol)."
+            )
+    else:
+        stepper_for(method)  # an unknown name is refused before anything is traced
+    if not callable(vector_field):
+        raise ValueError("vector_field must be callable f(t, x, x_delayed, args).")
+    t0 = check_static_float("t0", t0)
+    t1 = check_static_float("t1", t1)
+    if not adaptive:
+        dt = check_static_float("dt", dt, positive=True)
+    if t1 <= t0:
+        raise ValueError(f"t1 must be > t0 (t0={t0}), got t1={t1}.")
+    # the rule: dt may shrink to fit the span (h = (t1 - t0) / ceil((t1 - t0) / dt)), but a dt
+    # larger than the span would silently become a single step of another size
+    if not adaptive and dt > (t1 - t0) * (1 + 1e-12):
+        raise ValueError(
+            f"dt must be <= t1 - t0 = {t1 - t0} (at least one whole step in the span), got dt={dt}."
+        )
+    warn_if_float32("solve_dde")
+
+    # --- tau and max_delay -----------------------------------------------------------
+    check_delay("tau", tau)
+    tau_concrete = is_concrete(tau)
+    if tau_concrete:
+        tau_val = float(np.asarray(tau))
+    if max_delay is None and adaptive:
+        pass  # the adaptive history is sized in steps (history_steps), not by the delay
+    elif max_delay is None:
+        if not tau_concrete:
+            raise ValueError(
+                "max_delay is required when tau is traced (under jit/vmap/grad): it fixes "
+                "the history buffer size. Pass max_delay=<Python float >= every tau>."
+            )
+        max_delay = tau_val
+    else:
+        max_delay = check_static_float("max_delay", max_delay)
+        if max_delay < 0.0:
+            raise ValueError(f"max_delay must be >= 0, got {max_delay}.")
+        if tau_concrete and tau_val > max_delay:
+            raise ValueError(f"tau={tau_val} exceeds max_delay={max_delay}.")
+
+    # --- history ---------------------------------------------------------------------
+    if callable(history):
+        try:
+            out = jax.eval_shape(history, jnp.asarray(t0, float))
+        except Exception as err:
+            raise ValueError(f"history(t) could not be evaluated: {err}") from err
+        if not hasattr(out, "shape") or len(out.shape) != 1:
+            raise ValueError(
+                f"history(t) must return shape (n,), got {getattr(out, 'shape', type(out))}."
+            )
+        n = out.shape[0]
+        dtype = jnp.result_type(out.dtype, float)
+        probe = []
+        for s in (t0, t0 - (max_delay or 0.0)):
+            value = history(jnp.asarray(s, float))
+            if is_concrete(value):
+                probe.append((s, np.asarray(value)))
+        for s, value in probe:
+            if not np.all(np.isfinite(value)):
+                raise ValueError(f"history has non-finite values at t={s}: {value}.")
+    else:
+        shape = jnp.shape(history)
+        if len(shape) != 1:
+            raise ValueError(
+                f"history must be an array of shape (n,) (constant past) or a callable "
+                f"t -> (n,), got shape {shape}."
+            )
+        n = shape[0]
+        dtype = jnp.result_type(jnp.asarray(history).dtype, float)
+        if is_concrete(history) and not np.all(np.isfinite(np.asarray(history))):
+            raise ValueError(f"history has non-finite values: {np.asarray(history)}.")
+    if n == 0:
+        raise ValueError("history must have at least one component (n >= 1).")
+
+    # --- vector field ----------------------------------------------------------------
+    x_struct = jax.ShapeDtypeStruct((n,), dtype)
+    t_struct = jax.ShapeDtypeStruct((), dtype)
+    out = jax.eval_shape(vector_field, t_struct, x_struct, x_struct, args)
+    if not hasattr(out, "shape") or tuple(out.shape) != (n,):
+        raise ValueError(
+            f"vector_field must return shape ({n},) (the state's shape), got "
+            f"{getattr(out, 'shape', type(out))}."
+        )
+    return t0, t1, dt, max_delay, n, dtype
+
+
+def _check_adaptive_options(rtol, atol, saveat, jump_times, max_steps, history_steps, dt0, t0, t1):
+    """Validate the adaptive-step options of :func:`solve_dde`; return ``(rtol, atol)``."""
+    rtol = 1e-6 if rtol is None else rtol
+    atol = 1e-9 if atol is None else atol
+    for name, value in (("rtol", rtol), ("atol", atol)):
+        if is_concrete(value):
+            arr = np.asarray(value, dtype=float)
+            if not np.all(np.isfinite(arr)) or np.any(arr < 0.0):
+                raise ValueError(f"{name} must be finite and >= 0, got {value!r}.")
+            if name == "rtol" and arr.shape != ():
+                raise ValueError(f"rtol must be a scalar, got shape {arr.shape}.")
+    if is_concrete(rtol) and is_concrete(atol):
+        if float(np.asarray(rtol)) == 0.0 and np.any(np.asarray(atol) == 0.0):
+            raise ValueError("rtol and atol cannot both be 0 (no error would be accepted).")
+    check_int("max_steps", max_steps, 1)
+    check_int("history_steps", history_steps, 2)
+    if dt0 is not None:
+        check_static_float("dt0", dt0, positive=True)
+    if saveat is not None:
+        if jnp.ndim(saveat) != 1 or jnp.shape(saveat)[0] < 1:
+            raise ValueError(f"saveat must be a 1-D array of times, got shape {jnp.shape(saveat)}.")
+        if is_concrete(saveat):
+            ts = np.asarray(saveat, dtype=float)
+            if ts.min() < t0 or ts.max() > t1 or not np.all(np.isfinite(ts)):
+                raise ValueError(f"saveat times must lie in [t0, t1] = [{t0}, {t1}].")
+    if np.ndim(jump_times) > 1:
+        raise ValueError(f"jump_times must be a 1-D array, got shape {np.shape(jump_times)}.")
+    return rtol, atol
+
+
 def solve_dde(
     vector_field: Callable[[Any, jax.Array, jax.Array, Any], jax.Array],
     history: jax.Array | Callable[[Any], jax.Array],
@@ -239,9 +415,11 @@ def solve_dde(
             ``h = (t1 - t0) / N`` with ``N = ceil((t1 - t0) / dt)``, so that ``t1`` is on the
             grid.
         args: pytree passed to ``vector_field`` (may be traced / vmapped / differentiated).
-        method: fixed steps: ``"rk4"`` (explicit, order 4; the default) or ``"ros2"``
-            (Rosenbrock, L-stable, order 2, for stiff problems), or a stepper instance such as
-            ``ROS2(jacobian=J)`` (a frozen Jacobian). Adaptive steps: ``None`` or ``"rodas4"``.
+        method: fixed steps: a stepper instance (``RK4()``, ``ROS2()``, ``ROS2(jacobian=J)``,
+            ``ROS2(frozen=True)``) or its name in :data:`METHODS`: ``"rk4"`` (explicit, order
+            4; the default), ``"ros2"`` (Rosenbrock, L-stable, order 2, for stiff problems),
+            ``"ros2-frozen"`` (ROS2 with the Jacobian fixed at the initial state). Adaptive
+            steps: ``None`` or ``"rodas4"``.
         rtol, atol: adaptive steps: relative and absolute tolerances of the local error
             (``atol`` a scalar or one per state component, in the state's units; may be traced).
         saveat: adaptive steps: ``(K,)`` output times in ``[t0, t1]`` (may be traced); default:
@@ -282,12 +460,12 @@ def solve_dde(
             shape differs from the state's, an unknown ``method``, ``tau > max_delay``, or
             a traced ``tau`` without ``max_delay``. Values are checked only when concrete.
     """
-    t0, t1, dt, max_delay, n, dtype = check_inputs(
-        vector_field, history, tau, t1, dt, args, method, t0, max_delay, METHODS
+    t0, t1, dt, max_delay, n, dtype = _check_inputs(
+        vector_field, history, tau, t1, dt, args, method, t0, max_delay
     )
     past = history if callable(history) else ConstantHistory(jnp.asarray(history, dtype))
     if dt is None:
-        rtol, atol = check_adaptive_options(
+        rtol, atol = _check_adaptive_options(
             rtol, atol, saveat, jump_times, max_steps, history_steps, dt0, t0, t1
         )
         return _solve_adaptive(
@@ -305,14 +483,12 @@ def solve_dde(
             max_steps=max_steps,
             history_steps=history_steps,
             max_delay=max_delay,
-            divergence_bound=check_divergence_bound(divergence_bound),
+            divergence_bound=_check_divergence_bound(divergence_bound),
         )
     if rtol is not None or atol is not None or saveat is not None:
         raise ValueError("rtol, atol and saveat are for adaptive steps: leave dt=None to use them.")
-    if checkpoint_every is not None and (
-        not isinstance(checkpoint_every, int | np.integer) or checkpoint_every < 1
-    ):
-        raise ValueError(f"checkpoint_every must be a positive int, got {checkpoint_every!r}.")
+    if checkpoint_every is not None:
+        check_int("checkpoint_every", checkpoint_every, 1)
     n_steps = max(1, math.ceil((t1 - t0) / dt - 1e-9))
     h = (t1 - t0) / n_steps
     buffer_size = math.ceil(max_delay / h - 1e-9) + 3
@@ -322,7 +498,7 @@ def solve_dde(
     segment = min(segment, n_steps)
 
     return _solve(
-        method if isinstance(method, AbstractStepper) else METHODS[method or "rk4"](),
+        stepper_for(method),
         vector_field,
         past,
         jnp.asarray(tau, dtype),
@@ -334,5 +510,5 @@ def solve_dde(
         buffer_size=buffer_size,
         segment=segment,
         max_delay=max_delay,
-        divergence_bound=check_divergence_bound(divergence_bound),
+        divergence_bound=_check_divergence_bound(divergence_bound),
     )

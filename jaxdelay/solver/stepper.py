@@ -28,6 +28,16 @@ class AbstractStepper(eqx.Module):
     #: read the delayed state by linear (True) or cubic-Hermite (False) interpolation
     linear_history: ClassVar[bool] = False
 
+    def init(self, vector_field: Callable, args, t0, x0: jax.Array, x0_delayed: jax.Array):
+        """The stepper to use for this solve, given the problem at its start (traced).
+
+        Called once per solve, inside the compiled function, with ``x0 = x(t0)`` and
+        ``x0_delayed = x(t0 - tau)``. The default returns ``self``; a stepper that fixes
+        something from the initial state (e.g. :class:`ROS2` with ``frozen=True`` fixes its
+        Jacobian) returns a configured copy.
+        """
+        return self
+
     @abc.abstractmethod
     def step(
         self,

@@ -36,7 +36,13 @@ from jax import Array
 
 from jaxdelay.stability.spectrum import DEFAULT_N, spectral_abscissa
 from jaxdelay.stability.theorem1_condition import theorem1
-from jaxdelay.stability.validate import check_delay, check_grid, check_positive, check_system
+from jaxdelay.validate import (
+    check_chebyshev_degree,
+    check_delay,
+    check_grid,
+    check_positive,
+    check_system,
+)
 
 __all__ = [
     "GainChart",
@@ -47,12 +53,6 @@ __all__ = [
     "tau_chart",
     "theorem1_chart",
 ]
-
-
-def _check_N(N) -> int:
-    if isinstance(N, bool) or not isinstance(N, int | np.integer) or N < 2:
-        raise ValueError(f"N must be a Python int >= 2 (static discretisation size); got {N!r}")
-    return int(N)
 
 
 class TauChart(eqx.Module):
@@ -91,7 +91,7 @@ def tau_chart(A0: Array, A1: Array, taus, *, N: int = DEFAULT_N) -> TauChart:
     """
     A0, A1 = check_system(A0, A1)
     taus = check_grid("taus", taus, nonnegative=True)
-    N = _check_N(N)
+    N = check_chebyshev_degree("N", N)
     return TauChart(taus, _tau_chart(A0, A1, taus, N), N)
 
 
@@ -141,8 +141,8 @@ def gain_chart(
         raise ValueError(f"system must be a callable (Kp, Kv) -> (A0, A1); got {system!r}")
     Kp = check_grid("Kp", Kp)
     Kv = check_grid("Kv", Kv)
-    tau = check_delay(tau)
-    N = _check_N(N)
+    tau = check_delay("tau", tau)
+    N = check_chebyshev_degree("N", N)
     shapes = jax.eval_shape(system, Kp[0], Kv[0])
     if not (isinstance(shapes, tuple | list) and len(shapes) == 2):
         raise ValueError("system must return a pair (A0, A1)")
@@ -212,8 +212,8 @@ def theorem1_chart(
     """
     A0, A1 = check_system(A0, A1)
     taus = check_grid("taus", taus, nonnegative=True)
-    alpha = check_positive(alpha, "alpha")
-    beta = check_positive(beta, "beta")
+    alpha = check_positive("alpha", alpha, shape=())
+    beta = check_positive("beta", beta, shape=())
     if variant not in ("theorem", "proof"):
         raise ValueError(f"variant must be 'theorem' or 'proof'; got {variant!r}")
     if chart is None:

@@ -45,7 +45,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax import Array
 
-from jaxdelay.stability.validate import check_system
+from jaxdelay.validate import check_system
 
 __all__ = ["CriticalDelayResult", "critical_delay", "critical_delay_info"]
 

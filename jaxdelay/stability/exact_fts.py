@@ -79,9 +79,12 @@ import numpy as np
 from jax import Array
 
 from jaxdelay.stability.spectrum import generator_matrix
-from jaxdelay.stability.validate import (
+from jaxdelay.validate import (
+    check_chebyshev_degree,
     check_delay,
+    check_int,
     check_positive,
+    check_static_float,
     check_system,
     concrete_value,
 )
@@ -110,8 +113,7 @@ def clenshaw_curtis_weights(N: int) -> np.ndarray:
     Exact for polynomials of degree ``<= N``; they sum to 2 (Trefethen, Spectral Methods in
     MATLAB, ``clencurt``).
     """
-    if N < 1:
-        raise ValueError(f"N must be >= 1; got {N}.")
+    N = check_chebyshev_degree("N", N)
     theta = np.pi * np.arange(N + 1) / N
     w = np.zeros(N + 1)
     v = np.ones(N - 1)
@@ -139,12 +141,8 @@ def state_weight(amplitude, bandwidth: float, controller_states: int = 0) -> Arr
     amplitude per ``1 / omega`` seconds. Returns ``(2n + controller_states,)``.
     """
     a = jnp.asarray(amplitude, dtype=jnp.result_type(float)).reshape(-1)
-    value = concrete_value(amplitude)
-    if value is not None and not np.all(np.isfinite(value) & (value > 0)):
-        raise ValueError(f"amplitude must be finite and > 0 per joint; got {value.tolist()}")
-    w = float(bandwidth)
-    if not (np.isfinite(w) and w > 0):
-        raise ValueError(f"bandwidth must be finite and > 0 [rad/s]; got {bandwidth}")
+    check_positive("amplitude", a)
+    w = check_static_float("bandwidth", bandwidth, positive=True)
     n = a.size
     if controller_states not in (0, n):
         raise ValueError(
@@ -164,9 +162,7 @@ def _weight_factor(weight, n: int) -> Array:
         return jnp.eye(n)
     w = jnp.asarray(weight, dtype=jnp.result_type(float))
     if w.shape == (n,):
-        value = concrete_value(weight)
-        if value is not None and not np.all(value > 0):
-            raise ValueError("weight must be positive (a diagonal of R > 0)")
+        check_positive("weight", w)  # a diagonal of R > 0
         return jnp.diag(jnp.sqrt(w))
     if w.shape == (n, n):
         L = jnp.linalg.cholesky(0.5 * (w + w.T))
@@ -195,12 +191,6 @@ def _expm1_small(X: Array, terms: int = 18) -> Array:
     taylor = X @ acc
     small = jnp.max(jnp.sum(jnp.abs(X), axis=0)) <= 1.0
     return jnp.where(small, taylor, _expm(jnp.where(small, 0.0, X)) - eye)
-
-
-def _check_N(N) -> int:
-    if isinstance(N, bool) or not isinstance(N, int | np.integer) or N < 2:
-        raise ValueError(f"N must be an int >= 2 (Chebyshev degree); got {N!r}")
-    return int(N)
 
 
 class _Operator(eqx.Module):
@@ -254,8 +244,8 @@ def _top(gram: Array) -> tuple[Array, Array]:
 
 def _check_inputs(A0, A1, tau, history_weight):
     A0, A1 = check_system(A0, A1)
-    tau = check_delay(tau)
-    history_weight = check_positive(history_weight, "history_weight")
+    tau = check_delay("tau", tau)
+    history_weight = check_positive("history_weight", history_weight, shape=())
     return A0, A1, tau, history_weight
 
 
@@ -282,14 +272,9 @@ def worst_case_growth(
         ``(K,)`` values of ``G`` (dimensionless), differentiable in ``A0``, ``A1``, ``tau``.
     """
     A0, A1, tau, history_weight = _check_inputs(A0, A1, tau, history_weight)
-    N = _check_N(N)
+    N = check_chebyshev_degree("N", N)
     Lt = _weight_factor(weight, A0.shape[0])
-    ts = jnp.asarray(ts, dtype=A0.dtype)
-    if ts.ndim != 1:
-        raise ValueError(f"ts must be a 1-D array of times [s]; got shape {ts.shape}")
-    ts_value = concrete_value(ts)
-    if ts_value is not None and np.any(ts_value < 0):
-        raise ValueError("ts must be >= 0 (times after the start, seconds)")
+    ts = check_positive("ts", ts, strict=False, shape=(None,))  # times [s] after the start
     return _growth_at(A0, A1, tau, ts, Lt, N, history_weight)
 
 
@@ -387,15 +372,12 @@ def fts(
         and ``N`` are static).
     """
     A0, A1, tau, history_weight = _check_inputs(A0, A1, tau, history_weight)
-    alpha = check_positive(alpha, "alpha")
-    beta = check_positive(beta, "beta")
-    N = _check_N(N)
+    alpha = check_positive("alpha", alpha, shape=())
+    beta = check_positive("beta", beta, shape=())
+    N = check_chebyshev_degree("N", N)
     Lt = _weight_factor(weight, A0.shape[0])
-    if isinstance(t_max, jax.core.Tracer) or not (np.isfinite(t_max) and t_max > 0):
-        raise ValueError(f"t_max must be a finite Python float > 0 [s] (static); got {t_max!r}")
-    t_max = float(t_max)
-    if isinstance(n_times, bool) or not isinstance(n_times, int | np.integer) or n_times < 2:
-        raise ValueError(f"n_times must be an int >= 2; got {n_times!r}")
+    t_max = check_static_float("t_max", t_max, positive=True)
+    n_times = check_int("n_times", n_times, 2)
     t_final = t_max if t_final is None else t_final
     value = concrete_value(t_final)
     if value is not None and not (value.shape == () and 0.0 <= float(value) <= t_max):

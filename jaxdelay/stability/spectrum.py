@@ -67,7 +67,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax import Array
 
-from jaxdelay.stability.validate import check_delay, check_k, check_system
+from jaxdelay.validate import check_chebyshev_degree, check_delay, check_int, check_system
 
 __all__ = [
     "RootsResult",
@@ -93,8 +93,7 @@ def chebyshev_nodes(N: int) -> tuple[np.ndarray, np.ndarray]:
     Returns ``(x, D)`` with shapes ``(N + 1,)`` and ``(N + 1, N + 1)`` (NumPy, float64): the
     standard spectral differentiation matrix on ``[-1, 1]`` (negative-sum trick on the diagonal).
     """
-    if N < 1:
-        raise ValueError(f"N must be >= 1; got {N}.")
+    N = check_chebyshev_degree("N", N)
     j = np.arange(N + 1)
     x = np.cos(np.pi * j / N)
     c = np.ones(N + 1)
@@ -347,9 +346,11 @@ def rightmost_roots_info(
         :class:`RootsResult`. ``roots`` are differentiable (implicit-function theorem).
     """
     A0, A1 = check_system(A0, A1)
-    tau = check_delay(tau)
+    tau = check_delay("tau", tau)
+    N = check_chebyshev_degree("N", N)
     n = A0.shape[0]
-    k = check_k(k, limit=n * (N + 1))
+    k = check_int("k", k, 1, n * (N + 1))
+    newton_iters = check_int("newton_iters", newton_iters, 0)
     roots, aux = _roots_jit(A0, A1, tau, k, N, newton_iters)
     conv, resid, step, simple, absc, unc, cands = aux
     return RootsResult(

@@ -53,7 +53,7 @@ import equinox as eqx
 import jax.numpy as jnp
 from jax import Array
 
-from jaxdelay.stability.validate import check_delay, check_positive, check_system
+from jaxdelay.validate import check_delay, check_positive, check_system
 
 __all__ = ["Theorem1Result", "pi_matrix", "theorem1"]
 
@@ -128,9 +128,9 @@ def theorem1(
         differentiable where finite).
     """
     A0, A1 = check_system(A0, A1)
-    tau = check_delay(tau)
-    alpha = check_positive(alpha, "alpha")
-    beta = check_positive(beta, "beta")
+    tau = check_delay("tau", tau)
+    alpha = check_positive("alpha", alpha, shape=())
+    beta = check_positive("beta", beta, shape=())
     Pi = pi_matrix(A0, A1, variant)
     Pi = 0.5 * (Pi + Pi.T)
     ev = jnp.linalg.eigvalsh(Pi)
