@@ -1,8 +1,9 @@
 """The paper's closed loop as a benchmark problem (shared by the closed-loop scripts).
 
-PID on voltages as in ``jaxdelay/paper/simulation_section.py``: Kp = 5 N_v C_E, Ki = 5 Kp / 4,
-Kv = 0, a step of (10 mm, 10 mm, 0.1 rad, 10 mm, 0.1 rad) at t = 1 s from q0 = PAPER_Q0, at rest,
-constant history; loop state y = (x, z), 15 states.
+PID on voltages of the paper's simulation section (:func:`jaxdelay.paper.controllers.paper_pid`,
+bandwidth 5 rad/s: Kp = 5 N_v C_E, Ki = 5 Kp / 4, Kv = 0), a step of (10 mm, 10 mm, 0.1 rad,
+10 mm, 0.1 rad) at t = 1 s from q0 = PAPER_Q0, at rest, constant history;
+loop state y = (x, z), 15 states.
 """
 
 from __future__ import annotations
@@ -13,7 +14,8 @@ import jax
 import jax.numpy as jnp
 
 import jaxdelay as jd
-from jaxdelay.closed_loop import ClosedLoop
+from jaxdelay.closed_loop import ClosedLoop, rest_state
+from jaxdelay.paper.controllers import paper_pid
 
 AMPLITUDE = (0.01, 0.01, 0.1, 0.01, 0.1)
 
@@ -22,12 +24,11 @@ def paper_loop(gain_scale=1.0):
     """``(loop, y0)``: the ClosedLoop vector field with Kp scaled by ``gain_scale``, and y(0)."""
     plant = jd.paper_plant()
     q0 = jnp.asarray(jd.model.PAPER_Q0)
-    kp = 5.0 * plant.motors.back_emf_gain()
-    pid = jd.control.DelayedPID(kp, 5.0 * kp / 4.0, jnp.zeros_like(kp))
+    pid = paper_pid(plant, bandwidth=5.0)
     pid = eqx.tree_at(lambda p: p.Kp, pid, gain_scale * pid.Kp)
     ref = jd.reference.JointStep(q0, q0 + jnp.asarray(AMPLITUDE), 1.0)
     loop = ClosedLoop(plant, pid, ref)
-    y0 = jnp.concatenate([jd.model.join_state(q0, jnp.zeros(5)), jnp.zeros(pid.state_size)])
+    y0 = jnp.concatenate([rest_state(ref), jnp.zeros(pid.state_size)])
     return loop, y0
 
 

@@ -11,7 +11,9 @@ from jaxdelay.control.computed_torque import DelayedComputedTorque
 from jaxdelay.control.pd import DelayedPD
 from jaxdelay.control.pid import DelayedPID
 from jaxdelay.model import DCMotors, OpenChain, Plant, join_state, paper_motors
+from jaxdelay.paper.controllers import paper_pid
 from jaxdelay.reference import JointSinusoid, JointStep, LoopPath, TabulatedReference
+from jaxdelay.solver import ROS2
 
 G = 9.81
 
@@ -174,11 +176,12 @@ def test_frozen_jacobian_ros2_matches_exact_on_paper_loop():
     plant = jd.paper_plant()
     q0 = jnp.asarray(jd.model.PAPER_Q0)
     amp = jnp.asarray([0.01, 0.01, 0.1, 0.01, 0.1])
-    kp = 5 * plant.motors.back_emf_gain()
-    pid = DelayedPID(kp, 5 * kp / 4, jnp.zeros(5))
-    args = (plant, pid, JointStep(q0, q0 + amp, 0.2), 0.1, 1.5, 1e-3)
-    exact = simulate(*args, x0=join_state(q0, jnp.zeros(5)))
-    frozen = simulate(*args, x0=join_state(q0, jnp.zeros(5)), method="ros2-frozen")
+    args = (plant, paper_pid(plant), JointStep(q0, q0 + amp, 0.2), 0.1, 1.5, 1e-3)
+    exact = simulate(*args)  # from rest on the reference, q0
+    frozen = simulate(*args, method="ros2-frozen")
+    # the typed stepper is the same run as the name
+    typed = simulate(*args, method=ROS2(frozen=True))
+    np.testing.assert_array_equal(typed.q, frozen.q)
     # both order 2 at dt = 1 ms; they differ by their (different) O(dt^2) errors
     assert float(jnp.max(jnp.abs((frozen.q - exact.q) / amp))) < 5e-3
 

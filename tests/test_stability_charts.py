@@ -83,6 +83,30 @@ def test_gain_chart_matches_hayes_region():
     assert checked > 250
 
 
+def test_repeated_gain_chart_does_not_retrace():
+    """The compiled chart is cached at module level: a second call with the same map, grid
+    shapes and N (another delay: tau is traced) runs ``system`` only in its shape check
+    (``jax.eval_shape``, one call), not in a new trace of the vmapped abscissa."""
+    calls = []
+
+    def system(p, v):
+        calls.append(1)
+        return scalar(p, v)
+
+    a_grid, b_grid = np.linspace(-2.0, -1.0, 3), np.linspace(-0.5, 0.5, 2)
+    first = gain_chart(system, a_grid, b_grid, 1.0, N=8)
+    n_first = len(calls)
+    second = gain_chart(system, a_grid, b_grid, 0.5, N=8)
+    n_second = len(calls) - n_first
+    assert n_second == 1 < n_first  # eval_shape only; the first call also traced the chart
+    # both delays give the principal Lambert W branch (real b)
+    for chart, tau in ((first, 1.0), (second, 0.5)):
+        for i, a in enumerate(a_grid):
+            for j, b in enumerate(b_grid):
+                truth = (a + lambertw(b * tau * np.exp(-a * tau), 0) / tau).real
+                assert float(chart.abscissa[j, i]) == pytest.approx(truth, rel=1e-9, abs=1e-12)
+
+
 def test_theorem1_chart_scalar_closed_form():
     """Scalar: Pi = 2 a + b^2 + 1 (both variants); horizon = ln(beta/(alpha(1 + tau)))/Pi."""
     alpha, beta = 1.0, 3.0

@@ -94,17 +94,20 @@ class DCMotors(eqx.Module):
         """Number of actuators."""
         return self.R_R.shape[0]
 
+    def _params(self) -> dict:
+        return {f: getattr(self, f) for f in _FIELDS}
+
     def a22(self) -> Array:
-        """Velocity coefficient a22 of eq. (7) [1/s]."""
-        return -(self.F / (self.N_v * self.N_m) + self.C_M * self.C_E / self.R_R) / self.J_M
+        """Velocity coefficient a22 of eq. (7) [1/s] (:func:`eq7_a22`)."""
+        return eq7_a22(**self._params())
 
     def b2(self) -> Array:
-        """Voltage gain b2 of eq. (7) [rad / (V s^2)]."""
-        return self.C_M / (self.N_v * self.J_M * self.R_R)
+        """Voltage gain b2 of eq. (7) [rad / (V s^2)] (:func:`eq7_b2`)."""
+        return eq7_b2(**self._params())
 
     def d2(self) -> Array:
-        """Load-torque gain d2 of eq. (7) [rad / (N m s^2)]; negative (a load decelerates)."""
-        return -1.0 / (self.N_v * self.J_M * self.N_m)
+        """Load-torque gain d2 of eq. (7) [rad / (N m s^2)] (:func:`eq7_d2`)."""
+        return eq7_d2(**self._params())
 
     def reflected_inertia(self) -> Array:
         """Motor inertia seen at the joint, N_v N_m J_M = -1/d2 (added to H_ii in eq. 19)."""
@@ -130,6 +133,24 @@ class DCMotors(eqx.Module):
         values = {f: getattr(self, f) for f in _FIELDS}
         values.update(changes)
         return DCMotors(**values, n=self.n)
+
+
+# Eq. (7) as functions of the parameters (arrays or plain floats, one joint or all), so that
+# DCMotors and the paper's typo search (jaxdelay.paper.actuator_section) share one formula;
+# each takes all the parameters by name (``**DCMotors fields``) and ignores those it lacks.
+def eq7_a22(*, R_R, J_M, N_v, C_M, C_E, N_m, F=0.0, **_):
+    """a22 = -(F / (N_v N_m) + C_M C_E / R_R) / J_M of eq. (7) [1/s]."""
+    return -(F / (N_v * N_m) + C_M * C_E / R_R) / J_M
+
+
+def eq7_b2(*, R_R, J_M, N_v, C_M, **_):
+    """b2 = C_M / (N_v J_M R_R) of eq. (7) [rad / (V s^2)]."""
+    return C_M / (N_v * J_M * R_R)
+
+
+def eq7_d2(*, J_M, N_v, N_m, **_):
+    """d2 = -1 / (N_v J_M N_m) of eq. (7) [rad / (N m s^2)]; negative (a load decelerates)."""
+    return -1.0 / (N_v * J_M * N_m)
 
 
 def actuator_matrices(motors: DCMotors):

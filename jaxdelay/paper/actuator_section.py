@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from jaxdelay.model.actuator import DCMotors
+from jaxdelay.model.actuator import DCMotors, eq7_a22, eq7_b2, eq7_d2
 from jaxdelay.paper.printed import TABLE3
 from jaxdelay.paper.typo_search import explain
 from jaxdelay.report import DIFFERS, Row, Section, Table
@@ -11,9 +11,9 @@ _PARAMS = ("R_R", "J_M", "N_v", "C_M", "C_E", "N_m")
 
 #: eq. (7) entries as functions of one joint's parameters (F = 0, Table 2 gives none).
 EQ7 = {
-    "a22": lambda p: -(p["C_M"] * p["C_E"] / p["R_R"]) / p["J_M"],
-    "b2": lambda p: p["C_M"] / (p["N_v"] * p["J_M"] * p["R_R"]),
-    "d2": lambda p: -1.0 / (p["N_v"] * p["J_M"] * p["N_m"]),
+    "a22": lambda p: eq7_a22(**p),
+    "b2": lambda p: eq7_b2(**p),
+    "d2": lambda p: eq7_d2(**p),
 }
 
 

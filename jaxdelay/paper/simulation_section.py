@@ -18,9 +18,10 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxdelay.closed_loop import simulate
-from jaxdelay.control import DelayedComputedTorque, DelayedPD, DelayedPID
+from jaxdelay.control import DelayedComputedTorque, DelayedPD
 from jaxdelay.io import write_npz_atomic
 from jaxdelay.model.plant import Plant, join_state
+from jaxdelay.paper.controllers import paper_computed_torque, paper_pid
 from jaxdelay.paper.references import AMPLITUDE
 from jaxdelay.plotting import joint_panels, norm_plot
 from jaxdelay.reference import JointSinusoid, JointStep, LoopPath, TabulatedReference
@@ -28,16 +29,12 @@ from jaxdelay.report import Row, Section, Table
 
 
 def controllers(plant: Plant, bandwidth: float = 5.0):
-    """The two controllers compared: PID on voltages and the delayed computed torque.
-
-    PID: Kp = lambda N_v C_E (the decoupled joint's slow pole -Kp/(N_v C_E) at -lambda), Ki =
-    lambda Kp / 4, Kv = 0. Computed torque (eqs. 17 + 20, exact model): Kp = w^2, Kv = 2 w, w =
-    lambda. Both have the bandwidth ``lambda`` [rad/s] without delay.
-    """
-    kp = bandwidth * plant.motors.back_emf_gain()
+    """The two controllers compared, both of bandwidth ``bandwidth`` [rad/s] without delay:
+    :func:`~jaxdelay.paper.controllers.paper_pid` and
+    :func:`~jaxdelay.paper.controllers.paper_computed_torque`."""
     return {
-        "PID": DelayedPID(kp, bandwidth * kp / 4.0, jnp.zeros_like(kp)),
-        "proposed (eqs. 17+20)": DelayedComputedTorque.critically_damped(plant, bandwidth),
+        "PID": paper_pid(plant, bandwidth),
+        "proposed (eqs. 17+20)": paper_computed_torque(plant, bandwidth),
     }
 
 

@@ -147,16 +147,24 @@ def gain_chart(
     if not (isinstance(shapes, tuple | list) and len(shapes) == 2):
         raise ValueError("system must return a pair (A0, A1)")
     check_system(np.zeros(shapes[0].shape), np.zeros(shapes[1].shape))
+    return GainChart(Kp, Kv, _gain_chart(system, Kp, Kv, tau, N), tau, N)
 
-    @jax.jit
-    def run(kp, kv, t):
-        def one(p, v):
-            A0, A1 = system(p, v)
-            return spectral_abscissa(A0, A1, t, N=N)
 
-        return jax.vmap(lambda v: jax.vmap(lambda p: one(p, v))(kp))(kv)
+# Module level, so that the compiled function is cached across calls: a second call with the
+# same ``system`` (the same callable object, or an equal equinox Module) and grid shapes does
+# not retrace. filter_jit treats ``system``'s arrays as traced and the rest (a function, ``N``)
+# as static.
+@eqx.filter_jit
+def _gain_chart(system, Kp, Kv, tau, N):
+    def one(p, v):
+        A0, A1 = system(p, v)
+        return spectral_abscissa(A0, A1, tau, N=N)
 
-    return GainChart(Kp, Kv, run(Kp, Kv, tau), tau, N)
+    return jax.vmap(lambda v: jax.vmap(lambda p: one(p, v))(Kp))(Kv)
+
+
+#: one compiled abscissa per (N, shapes), shared by every bisection of every call
+_abscissa = jax.jit(spectral_abscissa, static_argnames=("N",))
 
 
 class Theorem1Chart(eqx.Module):
@@ -280,7 +288,7 @@ def chart_critical_delay(
     if np.isnan(sa[i]):
         return float("nan"), chart
     lo, hi = float(t[i - 1]), float(t[i])
-    f = jax.jit(partial(spectral_abscissa, N=chart.N))
+    f = partial(_abscissa, N=chart.N)
     for _ in range(bisections):
         if hi - lo <= rtol * hi:
             break
