@@ -2,7 +2,9 @@
 x' = a x + b x(t - tau), Lambert W roots, and Theorem 1's Pi = 2 a + b^2 + 1 for scalars."""
 
 import json
+import logging
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
@@ -85,20 +87,28 @@ def test_gain_chart_matches_hayes_region():
 
 def test_repeated_gain_chart_does_not_retrace():
     """The compiled chart is cached at module level: a second call with the same map, grid
-    shapes and N (another delay: tau is traced) runs ``system`` only in its shape check
-    (``jax.eval_shape``, one call), not in a new trace of the vmapped abscissa."""
-    calls = []
+    shapes and N (another delay: tau is traced) neither traces nor compiles the vmapped
+    abscissa again (JAX's own compile log, which names the function it traces)."""
+    records = []
+    handler = logging.Handler()
+    handler.emit = lambda record: records.append(record.getMessage())
+    logger = logging.getLogger("jax")
+    logger.addHandler(handler)
 
     def system(p, v):
-        calls.append(1)
         return scalar(p, v)
 
     a_grid, b_grid = np.linspace(-2.0, -1.0, 3), np.linspace(-0.5, 0.5, 2)
-    first = gain_chart(system, a_grid, b_grid, 1.0, N=8)
-    n_first = len(calls)
-    second = gain_chart(system, a_grid, b_grid, 0.5, N=8)
-    n_second = len(calls) - n_first
-    assert n_second == 1 < n_first  # eval_shape only; the first call also traced the chart
+    try:
+        with jax.log_compiles():
+            first = gain_chart(system, a_grid, b_grid, 1.0, N=8)
+            n_first = sum("_gain_chart" in r for r in records)
+            second = gain_chart(system, a_grid, b_grid, 0.5, N=8)
+            n_second = sum("_gain_chart" in r for r in records) - n_first
+    finally:
+        logger.removeHandler(handler)
+    assert n_first >= 2  # traced and compiled once: the log does see _gain_chart
+    assert n_second == 0
     # both delays give the principal Lambert W branch (real b)
     for chart, tau in ((first, 1.0), (second, 0.5)):
         for i, a in enumerate(a_grid):

@@ -45,6 +45,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax import Array
 
+from jaxdelay.stability.spectrum import newton_step, root_diagnostics
 from jaxdelay.validate import check_system
 
 __all__ = ["CriticalDelayResult", "critical_delay", "critical_delay_info"]
@@ -111,17 +112,13 @@ def deflate_structural_zeros(A0: np.ndarray, A1: np.ndarray) -> tuple[np.ndarray
 
 
 def _polish(s, B0, B1, tau, iters=40):
-    n = B0.shape[0]
-    eye = np.eye(n)
+    """Newton on ``det M(s) = 0`` (:func:`~jaxdelay.stability.spectrum.newton_step` in NumPy),
+    stopping early once the step is at rounding level."""
     for _ in range(iters):
-        e = np.exp(-s * tau)
-        M = s * eye - B0 - B1 * e
-        dM = eye + tau * B1 * e
         try:
-            t = np.trace(np.linalg.solve(M, dM))
+            step = newton_step(s, B0, B1, tau, xp=np)
         except np.linalg.LinAlgError:
             break
-        step = 1.0 / t
         if not np.isfinite(step):
             break
         s = s - step
@@ -131,16 +128,13 @@ def _polish(s, B0, B1, tau, iters=40):
 
 
 def _root_info(s, B0, B1, tau):
-    """Backward error and ``ds/dtau`` at a root ``s``."""
-    n = B0.shape[0]
-    e = np.exp(-s * tau)
-    M = s * np.eye(n) - B0 - B1 * e
-    U, sv, Vh = np.linalg.svd(M)
-    v, w = Vh[-1].conj(), U[:, -1]
-    den = np.vdot(w, (np.eye(n) + tau * B1 * e) @ v)
-    dsdtau = -s * e * np.vdot(w, B1 @ v) / den
-    scale = abs(s) + np.linalg.norm(B0, 2) + np.linalg.norm(B1, 2) * abs(e)
-    return sv[-1] / scale, dsdtau
+    """Backward error and ``ds/dtau`` at a root ``s`` (implicit-function theorem, as in
+    :mod:`jaxdelay.stability.spectrum`: ``ds/dtau = -s e^{-s tau} w^H A1 v / w^H M' v``)."""
+    rel_sv, v, w, den = root_diagnostics(
+        s, B0, B1, tau, np.linalg.norm(B0, 2), np.linalg.norm(B1, 2), xp=np
+    )
+    dsdtau = -s * np.exp(-s * tau) * np.vdot(w, B1 @ v) / den
+    return rel_sv[-1], dsdtau
 
 
 def _unit_circle_z(B0: np.ndarray, B1: np.ndarray) -> np.ndarray | None:

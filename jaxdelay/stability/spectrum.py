@@ -75,7 +75,9 @@ __all__ = [
     "characteristic_matrix",
     "generator_matrix",
     "generator_eigenvalues",
+    "newton_step",
     "polish_root",
+    "root_diagnostics",
     "rightmost_roots",
     "rightmost_roots_info",
     "spectral_abscissa",
@@ -139,15 +141,50 @@ def generator_eigenvalues(A0: Array, A1: Array, tau: Array, N: int = DEFAULT_N) 
     return jnp.where(pos, ev, jnp.concatenate([ev0, pad]))
 
 
-def characteristic_matrix(s: Array, A0: Array, A1: Array, tau: Array) -> tuple[Array, Array]:
+# The three pieces below are written against an array module ``xp``: ``jax.numpy`` (traced,
+# here) or ``numpy`` (host code: the critical-delay search of
+# :mod:`jaxdelay.stability.delay_margin` runs them in NumPy inside a ``pure_callback``), so that
+# the characteristic matrix, the Newton step and the root diagnostics exist once.
+
+
+def characteristic_matrix(s, A0, A1, tau, xp=jnp) -> tuple[Array, Array]:
     """``M(s) = s I - A0 - A1 e^{-s tau}`` and ``M'(s) = I + tau A1 e^{-s tau}``.
 
-    Both ``(n, n)`` complex; ``s`` in 1/s, ``tau`` in s.
+    Both ``(n, n)`` complex; ``s`` in 1/s, ``tau`` in s; ``xp`` is ``jax.numpy`` or ``numpy``.
     """
     n = A0.shape[0]
-    e = jnp.exp(-s * tau)
-    eye = jnp.eye(n, dtype=s.dtype)
+    e = xp.exp(-s * tau)
+    eye = xp.eye(n, dtype=xp.asarray(s).dtype)
     return s * eye - A0 - A1 * e, eye + tau * A1 * e
+
+
+def newton_step(s, A0, A1, tau, xp=jnp):
+    """The Newton step ``1 / tr(M(s)^{-1} M'(s))`` on ``det M(s) = 0`` (``s <- s - step``).
+
+    ``tr(M^{-1} M') = (det M)' / det M``, so this is Newton on ``det M`` without forming the
+    determinant. Quadratic for a simple root; it does not jump between roots the way
+    singular-vector updates do. Non-finite where ``M(s)`` is exactly singular (with ``numpy``,
+    ``LinAlgError``): ``s`` is then a root to working precision.
+    """
+    M, dM = characteristic_matrix(s, A0, A1, tau, xp)
+    return 1.0 / xp.trace(xp.linalg.solve(M, dM))
+
+
+def root_diagnostics(s, A0, A1, tau, norm_A0, norm_A1, xp=jnp):
+    """At a (near-)root ``s``: ``(rel_sv, v, w, den)``.
+
+    ``rel_sv``: the singular values of ``M(s)`` over ``|s| + ||A0||_2 + ||A1||_2 |e^{-s tau}|``
+    (the last one is the relative backward error); ``v``, ``w``: right and left null vectors
+    (``M v ~ 0``, ``w^H M ~ 0``); ``den = w^H M'(s) v``, the denominator of the
+    implicit-function derivative of a simple root. ``norm_A0``, ``norm_A1``: the 2-norms.
+    """
+    M, dM = characteristic_matrix(s, A0, A1, tau, xp)
+    U, sv, Vh = xp.linalg.svd(M)
+    scale = xp.abs(s) + norm_A0 + norm_A1 * xp.abs(xp.exp(-s * tau))
+    v = xp.conj(Vh[-1])  # right null vector: M v = sv[-1] U[:, -1]
+    w = U[:, -1]  # left null vector: w^H M = sv[-1] Vh[-1]
+    den = xp.vdot(w, dM @ v)
+    return sv / scale, v, w, den
 
 
 def _norm2(A: Array) -> Array:
@@ -157,34 +194,20 @@ def _norm2(A: Array) -> Array:
 def polish_root(
     s0: Array, A0: Array, A1: Array, tau: Array, iters: int = DEFAULT_NEWTON_ITERS
 ) -> tuple[Array, Array]:
-    """Newton polish of one candidate ``s0`` on ``det M(s) = 0``.
+    """Newton polish of one candidate ``s0`` on ``det M(s) = 0`` (:func:`newton_step`).
 
-    Returns ``(s, last_step)`` (complex scalars). Uses ``s <- s - 1 / tr(M^{-1} M')``; a
-    non-finite step (``M`` exactly singular: ``s`` is a root to working precision) stops it.
+    Returns ``(s, last_step)`` (complex scalars), after ``iters`` steps (traced: no early
+    exit); a non-finite step (``M`` exactly singular) counts as 0.
     """
 
     def body(_, carry):
         s, _step = carry
-        M, dM = characteristic_matrix(s, A0, A1, tau)
-        t = jnp.trace(jnp.linalg.solve(M, dM))
-        step = 1.0 / t
-        ok = jnp.isfinite(step)
-        step = jnp.where(ok, step, 0.0)
+        step = newton_step(s, A0, A1, tau)
+        step = jnp.where(jnp.isfinite(step), step, 0.0)
         return s - step, step
 
     s0 = jnp.asarray(s0, dtype=jnp.result_type(s0, 1j))
     return jax.lax.fori_loop(0, iters, body, (s0, jnp.zeros_like(s0)))
-
-
-def _root_diagnostics(s, A0, A1, tau, nA0, nA1):
-    """Backward error, singular values, null vectors and IFT denominator at ``s``."""
-    M, dM = characteristic_matrix(s, A0, A1, tau)
-    U, sv, Vh = jnp.linalg.svd(M)
-    scale = jnp.abs(s) + nA0 + nA1 * jnp.abs(jnp.exp(-s * tau))
-    v = jnp.conj(Vh[-1])  # right null vector: M v = sv[-1] U[:, -1]
-    w = U[:, -1]  # left null vector: w^H M = sv[-1] Vh[-1]
-    den = jnp.vdot(w, dM @ v)
-    return sv / scale, v, w, den
 
 
 class RootsResult(eqx.Module):
@@ -232,7 +255,7 @@ def _compute(A0, A1, tau, k, N, iters):
     start = cands[idx]
     s, step = jax.vmap(lambda c: polish_root(c, A0, A1, tau, iters))(start)
     nA0, nA1 = _norm2(A0), _norm2(A1)
-    rel_sv, v, w, den = jax.vmap(lambda z: _root_diagnostics(z, A0, A1, tau, nA0, nA1))(s)
+    rel_sv, v, w, den = jax.vmap(lambda z: root_diagnostics(z, A0, A1, tau, nA0, nA1))(s)
     resid = rel_sv[:, -1]
     astep = jnp.abs(step)
     finite = jnp.isfinite(s) & jnp.isfinite(resid)
