@@ -193,10 +193,11 @@ def check_chebyshev_degree(name: str, value) -> int:
     solution-operator norm (:mod:`jaxdelay.stability.exact_fts`); it is static (it sets array
     shapes). Why these bounds:
 
-    - ``N >= 4``: the collocation resolves characteristic roots with ``|s tau| <~ 0.8 N`` and
-      puts spurious eigenvalues at the top of that range. The first root of a delay-induced
-      chain sits at ``|Im s| tau ~ pi``, so ``N < 4`` (``0.8 N < pi``) cannot resolve even that
-      root; the candidates are then spurious or missing, not a coarse approximation.
+    - ``N >= 4``: the collocation gives accurate candidates for roots with ``|s tau| <~ 0.8 N``
+      (:mod:`jaxdelay.stability.spectrum`) and spurious eigenvalues at the top of that range.
+      The first root of a delay-induced chain sits at ``|Im s| tau ~ pi``, so with ``N < 4``
+      (``0.8 N < pi``) even that root has no accurate candidate for Newton to polish: the
+      abscissa is then a guess, not a coarse approximation.
     - ``N <= 200``: the generator is ``n (N + 1)`` square (its ``eig`` and ``expm`` cost
       ``O(n^3 N^3)``) and its derivative block has entries ``O(N^2)``, so rounding grows like
       ``N^2 eps``; 200 already resolves ``|s tau| <~ 160``, and a larger N buys no accuracy in

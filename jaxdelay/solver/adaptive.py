@@ -10,8 +10,8 @@ bounded by its checkpoints) over attempted steps:
    vector field in ``t`` (a step reference) and ``t0``, propagated to every ``t_j + k tau``,
    ``k >= 0``. For a retarded equation a jump in ``x^{(m)}`` at ``t_j`` becomes one in
    ``x^{(m+1)}`` at ``t_j + tau``, and after ``order`` delays it is below the method's order; but
-   when the delayed term drives a stiff, algebraically slaved component (the paper's motor
-   velocities under a delayed velocity gain) the loop behaves like a neutral equation and the
+   when the delayed term drives a stiff, algebraically slaved component (motor velocities under
+   a delayed velocity gain) the loop behaves like a neutral equation and the
    jump recurs at every echo, so no ``k`` is dropped (``h <= tau`` already puts a step boundary
    in every delay interval, so this costs nothing extra). A step that ends on a declared jump
    evaluates its ``c = 1`` stages at the left limit of the jump time.
@@ -59,7 +59,7 @@ def next_breakpoint(t, t1, tau, sources, source_is_jump):
 
     ``sources``: ``(J,)`` the initial time and the declared jump times; ``k`` is unbounded, since
     a loop whose delayed term acts on a stiff, algebraically slaved variable (a delayed velocity
-    gain on the paper's motors) carries a jump forward undamped in smoothness, delay after
+    gain on stiff motors) carries a jump forward undamped in smoothness, delay after
     delay. Returns ``(time, is_jump)``; ``is_jump`` when that time is a declared jump
     (``k = 0``), so the step ending there takes the jump's left limit.
     """

@@ -32,11 +32,11 @@ Linear interpolation (``linear=True``, used by the stiff ROS2)
 For a stiff system the stored derivatives ``f_j`` of the fast components are large and
 inaccurate (their transients last far less than a step), and the Hermite cubic built from them
 overshoots between grid points. Read off the grid (``tau / h`` not an integer) and fed back
-through a delayed velocity gain, that overshoot grows from one delay interval to the next: on the
-paper's robot (actuator poles to 4e7 1/s, PD with Kv = 0.1 N_v C_E) the loop diverged at
-tau = 0.16 s with dt = 1 ms and at dt = 0.25 ms alike, while on-grid delays and the linearised
-loop were stable. The linear interpolant is a convex combination of stored states (no
-overshoot), O(h^2) like ROS2 itself, and still continuous in tau.
+through a delayed velocity gain, that overshoot grows from one delay interval to the next, and
+the discrete loop diverges at off-grid delays for any step size while on-grid delays and the
+linearised loop are stable (a stiff motor under delayed velocity feedback:
+``tests/test_closed_loop.py``). The linear interpolant is a convex combination of stored states
+(no overshoot), O(h^2) like ROS2 itself, and still continuous in tau.
 
 ``tau == 0`` (exactly): the delayed state is the stage state itself, so the solve is
 the underlying ODE method applied to ``x' = f(t, x, x)``, bit for bit, and the

@@ -11,7 +11,7 @@ in the transformed form of their code RODAS. With ``W = I / (gamma h) - J`` and
 give ``x_new = x + sum_{j<6} a_6j U_j + U_6`` (order 4); the embedded order-3 solution is
 ``x_new - U_6``, so ``U_6`` is the error estimate. Both are stiffly accurate (the last stage
 is the solution), hence L-stable: ``R(-inf) = 0``, and stiff components are damped in one step,
-which is what the paper's actuator poles (1e5 to 4e7 1/s) need. The continuous extension of
+which is what stiff actuator poles (the paper's: 1e5 to 4e7 1/s) need. The continuous extension of
 order 3, ``x(t + theta h) = (1 - theta) x + theta (x_new + (1 - theta)(k_1 + theta k_2))`` with
 ``k_m = sum_j H_mj U_j``, is the dense output that the delay solver stores as the history.
 

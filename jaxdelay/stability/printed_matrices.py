@@ -22,6 +22,14 @@ Reading notes (entries whose reading is uncertain or odd):
   joint-by-joint PD loop; the entries are kept as printed.
 
 All values are exactly as printed (the paper gives 2-3 significant digits).
+
+Spectrum of the printed system (:mod:`jaxdelay.stability.spectrum`): entries up to 4.2e6 1/s
+at tau = 0.2 s, so ``|a tau|`` up to 8.4e5; the fast modes (eigenvalues of A_L0 near -4e6) are
+irrelevant to stability: their root chains lie far left or on chains with
+``Re s ~ -14 ... -19``. The rightmost roots are ``s ~ 1.8e-6`` (real), three exact zeros (the
+zero columns 1, 3, 9) and a near-neutral chain ``s ~ -2e-5 + i (2k+1) pi / tau`` created by row 6
+(``a = b = -4.6e4``). These have ``|s tau| <~ 10`` and are resolved from ``N = 20`` on; the
+default ``N = 24`` resolves the first ~6 pairs of the chain (``tests/test_spectrum.py``).
 """
 
 from __future__ import annotations

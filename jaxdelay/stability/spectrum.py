@@ -44,15 +44,13 @@ slightly to the right of the true roots. They are harmless here because every ca
 polished and checked on the exact characteristic equation: Newton either moves a spurious
 candidate onto a true root (reported once) or it fails the checks.
 
-For the paper's printed A_L0, A_L1 (entries up to 4.2e6 1/s, tau = 0.2 s, so ``|a tau|`` up to
-8.4e5) the fast modes (eigenvalues of A0 near -4e6) are irrelevant to stability: their root
-chains satisfy ``|s - a| = |b| e^{-Re(s) tau}`` and lie far left or on chains with
-``Re s ~ -14 ... -19``; the rightmost roots are ``s ~ 1.8e-6`` (real), three exact zeros (the
-zero columns 1, 3, 9) and a near-neutral chain ``s ~ -2e-5 + i (2k+1) pi / tau`` created by row 6
-(``a = b = -4.6e4``). These have ``|s tau| <~ 10`` and are resolved from ``N = 20`` on; the
-default ``N = 24`` resolves the first ~6 pairs of the chain. The large entries only enter the
-single splicing block row; LAPACK's balancing in ``geev`` copes with the resulting scale
-spread (no shift or further scaling was needed in tests).
+Stiff systems (``|a tau| >> N`` for eigenvalues ``a`` of ``A0``): the fast modes' root chains
+satisfy ``|s - a| = |b| e^{-Re(s) tau}`` and lie far to the left, so they need not be resolved
+for the abscissa; ``N`` must resolve only the rightmost roots, whose ``|s tau|`` is usually
+small. The large entries enter only the single splicing block row; LAPACK's balancing in
+``geev`` copes with the resulting scale spread (no shift or further scaling was needed in
+tests). :mod:`jaxdelay.stability.printed_matrices` says what this means for the paper's printed
+system.
 
 ``tau = 0`` reduces to ``eig(A0 + A1)`` (polished on ``det(sI - A0 - A1) = 0``).
 """
