@@ -193,11 +193,14 @@ def check_chebyshev_degree(name: str, value) -> int:
     solution-operator norm (:mod:`jaxdelay.stability.exact_fts`); it is static (it sets array
     shapes). Why these bounds:
 
-    - ``N >= 4``: the collocation gives accurate candidates for roots with ``|s tau| <~ 0.8 N``
-      (:mod:`jaxdelay.stability.spectrum`) and spurious eigenvalues at the top of that range.
-      The first root of a delay-induced chain sits at ``|Im s| tau ~ pi``, so with ``N < 4``
-      (``0.8 N < pi``) even that root has no accurate candidate for Newton to polish: the
-      abscissa is then a guess, not a coarse approximation.
+    - ``N >= 4``: a floor below which the discretisation is meaningless, not a convergence
+      guarantee (compare ``N`` with ``2 N``). The collocation gives accurate candidates for
+      roots with ``|s tau| <~ 0.8 N`` (:mod:`jaxdelay.stability.spectrum`), and the first root
+      of a delay-induced chain sits at ``|Im s| tau ~ pi``, so ``N < 4`` leaves even that root
+      to Newton's luck (on ``x' = -50 x - 49 x(t - 1)`` N = 1 finds no root; N = 2 and 3 happen
+      to). The solution-operator norm holds histories as polynomials of degree ``N`` and
+      converges only algebraically: the worst-case growth of ``x' = -x + 0.5 x(t - 1)`` at
+      t = 0.3 is 0.41, 0.50, 0.57, 0.58 at N = 1..4 against 0.605 at N = 64.
     - ``N <= 200``: the generator is ``n (N + 1)`` square (its ``eig`` and ``expm`` cost
       ``O(n^3 N^3)``) and its derivative block has entries ``O(N^2)``, so rounding grows like
       ``N^2 eps``; 200 already resolves ``|s tau| <~ 160``, and a larger N buys no accuracy in
