@@ -53,6 +53,7 @@ from jax import Array
 
 from jaxdelay.closed_loop import ClosedLoop, rest_state
 from jaxdelay.reference.base import AbstractReference
+from jaxdelay.validate import check_finite, check_int, is_concrete
 
 __all__ = [
     "POINTS",
@@ -187,8 +188,7 @@ def equilibrium(
     the implicit-function theorem).
     """
     loop, t = _check_loop(loop, t)
-    if isinstance(iterations, bool) or not isinstance(iterations, int) or iterations < 1:
-        raise ValueError(f"iterations must be an int >= 1; got {iterations!r}")
+    iterations = check_int("iterations", iterations, 1)
     held = held_loop(loop, t)
     y0 = nominal_state(loop, t) if y0 is None else _check_point("y0", y0, loop.size)
     y, ok, r, count = _newton_jit(held, t, y0, iterations, rtol, atol)
@@ -208,9 +208,7 @@ def _check_point(name, value, m):
     arr = jnp.asarray(value, dtype=jnp.result_type(float))
     if arr.shape != (m,):
         raise ValueError(f"{name} must have shape ({m},) = the loop state (x, z); got {arr.shape}")
-    if not isinstance(arr, jax.core.Tracer) and not bool(jnp.all(jnp.isfinite(arr))):
-        raise ValueError(f"{name} must have only finite entries")
-    return arr
+    return check_finite(name, arr)
 
 
 _newton_jit = eqx.filter_jit(_newton)
@@ -223,10 +221,6 @@ def _linearize(loop: ClosedLoop, t, y, y_delayed):
     x = y[: 2 * loop.plant.n]
     B = jax.jacfwd(loop.plant, argnums=1)(x, u)
     return A0, A1, B, u, loop(t, y, y_delayed)
-
-
-def _is_concrete(*arrays) -> bool:
-    return not any(isinstance(a, jax.core.Tracer) for a in arrays)
 
 
 def linearize(
@@ -280,7 +274,7 @@ def linearize(
     A0, A1, B, u, r = _linearize(loop, t, y, y_delayed)
     if converged is None:
         converged = jnp.linalg.norm(r) <= _tolerance(y, rtol, atol)
-    if warn and _is_concrete(r, converged) and not bool(converged):
+    if warn and is_concrete((r, converged)) and not bool(converged):
         warnings.warn(
             f"linearize: the nominal point is not an equilibrium, residual ||F(t, y, y_d)|| = "
             f"{float(jnp.linalg.norm(r)):.3g} (F = {[float(v) for v in r]}); the linear "

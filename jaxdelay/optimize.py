@@ -34,6 +34,7 @@ import optax
 from jax import Array
 
 from jaxdelay.io import atomic_open
+from jaxdelay.validate import check_int, check_static_float
 
 
 class OptimizeResult(eqx.Module):
@@ -96,12 +97,9 @@ def minimize(
         checkpoint: file to write (atomically) and to resume from.
         progress: print a progress line to stderr.
     """
-    if max_steps < 1:
-        raise ValueError(f"max_steps must be >= 1; got {max_steps}")
-    if patience < 1:
-        raise ValueError(f"patience must be >= 1; got {patience}")
-    if not clip_norm > 0:
-        raise ValueError(f"clip_norm must be > 0; got {clip_norm}")
+    check_int("max_steps", max_steps, 1)
+    check_int("patience", patience, 1)
+    check_static_float("clip_norm", clip_norm, positive=True)
     _check_positive_tree(params)
     opt = _chain(optimizer, learning_rate, clip_norm)
     log_params = jax.tree_util.tree_map(lambda p: jnp.log(jnp.asarray(p, float)), params)
@@ -298,10 +296,8 @@ def minimize_scan(
     guard), without early stopping, checkpoints or printing, so that ``jax.vmap`` can run one
     optimisation per problem (e.g. per delay) in a single compiled call.
     """
-    if int(steps) < 1:
-        raise ValueError(f"steps must be >= 1; got {steps}")
-    if not clip_norm > 0:
-        raise ValueError(f"clip_norm must be > 0; got {clip_norm}")
+    steps = check_int("steps", steps, 1)
+    check_static_float("clip_norm", clip_norm, positive=True)
     opt = _chain(optimizer, learning_rate, clip_norm)
     lp0 = jax.tree_util.tree_map(lambda p: jnp.log(jnp.asarray(p, float)), params)
 

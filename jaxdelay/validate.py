@@ -179,9 +179,9 @@ def check_int(name: str, value, low: int, high: int | None = None) -> int:
     """
     rng = f">= {low}" if high is None else f"in [{low}, {high}]"
     if isinstance(value, bool) or not isinstance(value, int | np.integer):
-        raise ValueError(f"{name} must be an integer {rng}; got {value!r}")
+        raise ValueError(f"{name} must be {rng} (an integer); got {value!r}")
     if value < low or (high is not None and value > high):
-        raise ValueError(f"{name} must be an integer {rng}; got {value}")
+        raise ValueError(f"{name} must be {rng} (an integer); got {value}")
     return int(value)
 
 

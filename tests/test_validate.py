@@ -23,7 +23,7 @@ A0, A1 = jnp.array([[-1.0]]), jnp.array([[0.5]])
 
 @pytest.mark.parametrize("bad", [3, 201, 4.0, True, "8"])
 def test_chebyshev_degree_rule_names_the_range(bad):
-    with pytest.raises(ValueError, match=r"N must be an integer in \[4, 200\]"):
+    with pytest.raises(ValueError, match=r"N must be in \[4, 200\] \(an integer\)"):
         check_chebyshev_degree("N", bad)
 
 
@@ -41,7 +41,7 @@ def test_chebyshev_degree_rule_names_the_range(bad):
          "weights"],
 )  # fmt: skip
 def test_every_entry_point_uses_the_one_degree_rule(entry):
-    with pytest.raises(ValueError, match=r"N must be an integer in \[4, 200\]"):
+    with pytest.raises(ValueError, match=r"N must be in \[4, 200\] \(an integer\)"):
         entry(3)
     entry(4)  # the smallest degree allowed runs
 
@@ -65,7 +65,7 @@ def test_positive_and_delay_messages_name_parameter_and_range():
         check_positive("beta", [1.0, 2.0], shape=())
     with pytest.raises(ValueError, match=r"tau must be >= 0 \(a delay in seconds\)"):
         check_delay("tau", -0.1)
-    with pytest.raises(ValueError, match=r"k must be an integer in \[1, 3\]; got 4"):
+    with pytest.raises(ValueError, match=r"k must be in \[1, 3\] \(an integer\); got 4"):
         check_int("k", 4, 1, 3)
     np.testing.assert_array_equal(check_positive("x", [1.0, 2.0]), [1.0, 2.0])
 

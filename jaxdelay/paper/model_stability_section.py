@@ -29,6 +29,7 @@ from jaxdelay.report import Row, Section, Table
 from jaxdelay.stability import critical_delay_info, rightmost_roots_info, theorem1
 from jaxdelay.stability.charts import chart_critical_delay, tau_chart, theorem1_chart
 from jaxdelay.stability.printed_matrices import PAPER_ALPHA, PAPER_BETA
+from jaxdelay.validate import check_int
 
 #: controller keys accepted by :func:`model_stability_section` (and the CLI)
 CONTROLLERS = ("pd", "pid", "computed-torque")
@@ -87,8 +88,7 @@ def model_stability_section(
     tau = float(tau)
     if not np.isfinite(tau) or tau < 0:
         raise ValueError(f"tau must be a finite delay >= 0 [s]; got {tau}")
-    if isinstance(n_taus, bool) or not isinstance(n_taus, int) or n_taus < 2:
-        raise ValueError(f"n_taus must be an int >= 2; got {n_taus!r}")
+    check_int("n_taus", n_taus, 2)
     out_dir = Path(out_dir)
     q0 = jnp.asarray(q0, dtype=float)
     ctrls = build_controllers(plant, q0)
