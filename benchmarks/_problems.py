@@ -14,7 +14,7 @@ import jax
 import jax.numpy as jnp
 
 import jaxdelay as jd
-from jaxdelay.closed_loop import ClosedLoop, rest_state
+from jaxdelay.loop.closed_loop import ClosedLoop, rest_state
 from jaxdelay.paper.controllers import paper_pid
 
 AMPLITUDE = (0.01, 0.01, 0.1, 0.01, 0.1)
@@ -23,7 +23,7 @@ AMPLITUDE = (0.01, 0.01, 0.1, 0.01, 0.1)
 def paper_loop(gain_scale=1.0):
     """``(loop, y0)``: the ClosedLoop vector field with Kp scaled by ``gain_scale``, and y(0)."""
     plant = jd.paper_plant()
-    q0 = jnp.asarray(jd.model.PAPER_Q0)
+    q0 = jnp.asarray(jd.paper.PAPER_Q0)
     pid = paper_pid(plant, bandwidth=5.0)
     pid = eqx.tree_at(lambda p: p.Kp, pid, gain_scale * pid.Kp)
     ref = jd.reference.JointStep(q0, q0 + jnp.asarray(AMPLITUDE), 1.0)

@@ -49,7 +49,7 @@ satisfy ``|s - a| = |b| e^{-Re(s) tau}`` and lie far to the left, so they need n
 for the abscissa; ``N`` must resolve only the rightmost roots, whose ``|s tau|`` is usually
 small. The large entries enter only the single splicing block row; LAPACK's balancing in
 ``geev`` copes with the resulting scale spread (no shift or further scaling was needed in
-tests). :mod:`jaxdelay.stability.printed_matrices` says what this means for the paper's printed
+tests). :mod:`jaxdelay.paper.printed_matrices` says what this means for the paper's printed
 system.
 
 ``tau = 0`` reduces to ``eig(A0 + A1)`` (polished on ``det(sI - A0 - A1) = 0``).
