@@ -236,7 +236,7 @@ def _check_inputs(
     t1,
     dt,
     args,
-    method: str,
+    method: str | AbstractStepper | None,
     t0,
     max_delay,
 ):
