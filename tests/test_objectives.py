@@ -3,8 +3,8 @@
 import jax.numpy as jnp
 import numpy as np
 
+from jaxdelay.design.objectives import control_effort, tracking_error, voltage_excess
 from jaxdelay.loop.closed_loop import Simulation
-from jaxdelay.objectives import control_effort, tracking_error, voltage_excess
 
 
 def _sim(ts, error, u):

@@ -35,13 +35,13 @@ from jaxdelay.app import plotting
 from jaxdelay.app.config import ConfigError, dumps
 from jaxdelay.app.report import Report
 from jaxdelay.design import LOSS_TERMS, PDDesign, formula_gains, learn_pd_gains, pd_design
+from jaxdelay.design.sweep import critical_delays, delay_sweep, gain_map, reoptimize_per_delay
 from jaxdelay.document import Section, Table
 from jaxdelay.io import check_output_dir, write_json_atomic, write_npz_atomic, write_text_atomic
 from jaxdelay.paper.fts_table import design_loops, fts_comparison
 from jaxdelay.paper.printed import PAPER_Q0
 from jaxdelay.paper.references import AMPLITUDE, HORIZON, paper_reference
 from jaxdelay.paper.robot import paper_plant
-from jaxdelay.sweep import critical_delays, delay_sweep, gain_map, reoptimize_per_delay
 
 __all__ = ["RunDir", "run_compare", "run_optimize", "run_sweep"]
 
