@@ -82,7 +82,7 @@ def minimize(
     rtol: float = 1e-4,
     checkpoint: str | os.PathLike | None = None,
     checkpoint_every: int = 10,
-    progress: bool = True,
+    progress: bool = False,
 ) -> OptimizeResult:
     """Minimise ``loss(params)`` over positive ``params`` with optax (adam by default).
 
@@ -95,7 +95,8 @@ def minimize(
         patience, rtol: stop when the best loss has not improved by a relative ``rtol`` for
             ``patience`` steps.
         checkpoint: file to write (atomically) and to resume from.
-        progress: print a progress line to stderr.
+        progress: print a progress line to stderr (off by default: a library function has no
+            side effects unless asked; the command line turns it on).
     """
     check_int("max_steps", max_steps, 1)
     check_int("patience", patience, 1)
