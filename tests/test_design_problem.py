@@ -197,7 +197,7 @@ def test_leaves_and_derivative_time_are_inverse_maps():
         (lambda: jdd.Tracking(-1.0), "Tracking.scale"),
         (lambda: jdd.Effort(0.0), "Effort.u_scale"),
         (lambda: jdd.VoltageExcess(24.0, weight=-1.0), "VoltageExcess.weight"),
-        (lambda: jdd.AbscissaHinge(N=3), "AbscissaHinge.N must be an integer >= 4"),
+        (lambda: jdd.AbscissaHinge(N=3), r"AbscissaHinge.N must be in \[4, 200\] \(an integer\)"),
         (lambda: jdd.Theorem1Margin(beta=0.0), "Theorem1Margin.beta"),
         (lambda: jdd.FTSMargin(horizon=-1.0), "FTSMargin.horizon"),
         (lambda: jdd.FTSMargin(n_times=1), "FTSMargin.n_times"),

@@ -49,7 +49,7 @@ from jaxdelay.model.plant import Plant
 from jaxdelay.optimize import OptimizeResult
 from jaxdelay.reference.base import AbstractReference
 from jaxdelay.stability import state_weight
-from jaxdelay.stability.validate import check_delay
+from jaxdelay.validate import check_delay
 
 __all__ = [
     "FTS_BANDWIDTH",
@@ -203,7 +203,7 @@ def pd_design(
     if not isinstance(plant, Plant):
         raise ValueError(f"plant must be a jaxdelay.Plant; got {type(plant).__name__}")
     n = plant.n
-    check_delay(tau)
+    check_delay("tau", tau)
     try:
         scale = np.broadcast_to(np.asarray(scale, float), (n,)).copy()
     except (TypeError, ValueError):

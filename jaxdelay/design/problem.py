@@ -35,19 +35,19 @@ from jaxdelay.design.terms import (
     Theorem1Margin,
     Tracking,
     VoltageExcess,
-    check_degree,
 )
-from jaxdelay.loop.closed_loop import ClosedLoop, Simulation, simulate
+from jaxdelay.loop.closed_loop import ClosedLoop, Simulation, rest_state, simulate
 from jaxdelay.loop.linearization import Linearization, linearize
-from jaxdelay.model.plant import Plant, join_state
+from jaxdelay.model.plant import Plant
 from jaxdelay.reference.base import AbstractReference
+from jaxdelay.solver import METHODS
 from jaxdelay.stability import spectral_abscissa
-from jaxdelay.stability.validate import check_delay, check_positive
+from jaxdelay.validate import check_chebyshev_degree, check_delay, check_positive
 
 __all__ = ["FIXED_STEP_METHODS", "DesignProblem"]
 
 #: the fixed-step methods a design problem simulates with (see :func:`jaxdelay.simulate`)
-FIXED_STEP_METHODS = ("ros2-frozen", "ros2", "rk4")
+FIXED_STEP_METHODS = tuple(METHODS)  # the solver's names: "rk4", "ros2", "ros2-frozen"
 
 
 def _first(terms, kind):
@@ -101,8 +101,9 @@ class DesignProblem(eqx.Module):
                 f"reference must be a jaxdelay reference; got {type(reference).__name__}"
             )
         n = plant.n
-        tau_value = float(check_delay(tau))
-        t1, dt = float(check_positive(t1, "t1")), float(check_positive(dt, "dt"))
+        tau_value = float(check_delay("tau", tau))
+        t1 = float(check_positive("t1", t1, shape=()))
+        dt = float(check_positive("dt", dt, shape=()))
         if dt > t1:
             raise ValueError(f"dt must be <= t1; got dt = {dt}, t1 = {t1}")
         terms = tuple(terms) if isinstance(terms, tuple | list) else (terms,)
@@ -130,14 +131,14 @@ class DesignProblem(eqx.Module):
         if method not in FIXED_STEP_METHODS:
             raise ValueError(f"method must be one of {list(FIXED_STEP_METHODS)}; got {method!r}")
         if x0 is None:
-            x0 = join_state(reference(0.0).q, jnp.zeros(n))
+            x0 = rest_state(reference)
         x0 = jnp.asarray(x0, float)
         if x0.shape != (2 * n,):
             raise ValueError(f"x0 must have shape ({2 * n},); got {x0.shape}")
         self.plant, self.reference = plant, reference
         self.tau = jnp.asarray(tau, float)
         self.x0, self.terms = x0, terms
-        self.t1, self.dt, self.N = t1, dt, check_degree(N)
+        self.t1, self.dt, self.N = t1, dt, check_chebyshev_degree("N", N)
         self.max_delay, self.method = max_delay, method
 
     @property

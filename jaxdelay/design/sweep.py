@@ -42,7 +42,7 @@ from jaxdelay.design.problem import DesignProblem
 from jaxdelay.optimize import ScanResult
 from jaxdelay.stability import critical_delay, spectral_abscissa
 from jaxdelay.stability.charts import GainChart
-from jaxdelay.stability.validate import check_delay, check_grid
+from jaxdelay.validate import check_delay, check_grid
 
 __all__ = [
     "DelaySweep",
@@ -314,6 +314,6 @@ def gain_map(problem, *args, tau=None, unit=None) -> GainChart:
         )
     unit = problem.plant.motors.back_emf_gain() if unit is None else jnp.asarray(unit, float)
     unit = jnp.broadcast_to(unit, (problem.n,))
-    tau = problem.tau if tau is None else check_delay(tau)
+    tau = problem.tau if tau is None else check_delay("tau", tau)
     abscissa = _gain_abscissa(problem, controller, unit, kp, kv, tau)
     return GainChart(kp, kv, abscissa, tau, problem.N)

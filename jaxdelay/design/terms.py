@@ -49,7 +49,7 @@ from jaxdelay.design.objectives import control_effort, tracking_error, voltage_e
 from jaxdelay.loop.closed_loop import Simulation
 from jaxdelay.loop.linearization import Linearization
 from jaxdelay.stability import fts, fts_hinge, spectral_abscissa, theorem1
-from jaxdelay.stability.validate import check_delay, check_positive
+from jaxdelay.validate import check_chebyshev_degree, check_delay, check_positive
 
 __all__ = [
     "AbscissaHinge",
@@ -71,13 +71,6 @@ def check_weight(weight, name: str = "weight") -> float:
     if np.ndim(weight) != 0 or not (np.isfinite(float(weight)) and float(weight) >= 0):
         raise ValueError(f"{name} must be a finite number >= 0; got {weight!r}")
     return float(weight)
-
-
-def check_degree(N, name: str = "N") -> int:
-    """Chebyshev degree of the spectrum / FTS discretisation: an integer >= 4."""
-    if isinstance(N, bool) or not isinstance(N, int | np.integer) or N < 4:
-        raise ValueError(f"{name} must be an integer >= 4; got {N!r}")
-    return int(N)
 
 
 def _positive_vector(name: str, value) -> Array:
@@ -149,7 +142,7 @@ class Effort(AbstractSimulationTerm):
     weight: float = eqx.field(static=True)
 
     def __init__(self, u_scale=1.0, weight=1.0):
-        self.u_scale = check_positive(u_scale, "Effort.u_scale")
+        self.u_scale = check_positive("Effort.u_scale", u_scale, shape=())
         self.weight = check_weight(weight, "Effort.weight")
 
     def per_joint(self, sim):
@@ -167,7 +160,7 @@ class VoltageExcess(AbstractSimulationTerm):
     weight: float = eqx.field(static=True)
 
     def __init__(self, u_max=24.0, weight=1.0):
-        self.u_max = check_positive(u_max, "VoltageExcess.u_max")
+        self.u_max = check_positive("VoltageExcess.u_max", u_max, shape=())
         self.weight = check_weight(weight, "VoltageExcess.weight")
 
     def per_joint(self, sim):
@@ -187,9 +180,9 @@ class AbscissaHinge(AbstractLinearizationTerm):
     N: int = eqx.field(static=True)
 
     def __init__(self, target=0.0, weight=1.0, N=24):
-        self.target = check_delay(target, "AbscissaHinge.target")
+        self.target = check_delay("AbscissaHinge.target", target)
         self.weight = check_weight(weight, "AbscissaHinge.weight")
-        self.N = check_degree(N, "AbscissaHinge.N")
+        self.N = check_chebyshev_degree("AbscissaHinge.N", N)
 
     def abscissa(self, lin: Linearization, tau) -> Array:
         """sigma [1/s], by :func:`jaxdelay.stability.spectral_abscissa` (implicit gradients)."""
@@ -215,9 +208,9 @@ class Theorem1Margin(AbstractLinearizationTerm):
     weight: float = eqx.field(static=True)
 
     def __init__(self, alpha=1.0, beta=2.0, t_final=0.0, weight=1.0):
-        self.alpha = check_positive(alpha, "Theorem1Margin.alpha")
-        self.beta = check_positive(beta, "Theorem1Margin.beta")
-        self.t_final = check_delay(t_final, "Theorem1Margin.t_final")
+        self.alpha = check_positive("Theorem1Margin.alpha", alpha, shape=())
+        self.beta = check_positive("Theorem1Margin.beta", beta, shape=())
+        self.t_final = check_delay("Theorem1Margin.t_final", t_final)
         self.weight = check_weight(weight, "Theorem1Margin.weight")
 
     def result(self, lin: Linearization, tau):
@@ -254,9 +247,9 @@ class FTSMargin(AbstractLinearizationTerm):
     def __init__(
         self, alpha=1.0, beta=2.0, horizon=1.0, state_weight=None, weight=1.0, N=24, n_times=51
     ):
-        self.alpha = check_positive(alpha, "FTSMargin.alpha")
-        self.beta = check_positive(beta, "FTSMargin.beta")
-        self.horizon = float(check_positive(horizon, "FTSMargin.horizon"))
+        self.alpha = check_positive("FTSMargin.alpha", alpha, shape=())
+        self.beta = check_positive("FTSMargin.beta", beta, shape=())
+        self.horizon = float(check_positive("FTSMargin.horizon", horizon, shape=()))
         if state_weight is not None:
             R = np.asarray(state_weight, dtype=float)
             square = R.ndim == 2 and R.shape[0] == R.shape[1]
@@ -268,7 +261,7 @@ class FTSMargin(AbstractLinearizationTerm):
             state_weight = jnp.asarray(R)
         self.state_weight = state_weight
         self.weight = check_weight(weight, "FTSMargin.weight")
-        self.N = check_degree(N, "FTSMargin.N")
+        self.N = check_chebyshev_degree("FTSMargin.N", N)
         if isinstance(n_times, bool) or not isinstance(n_times, int | np.integer) or n_times < 2:
             raise ValueError(f"FTSMargin.n_times must be an integer >= 2; got {n_times!r}")
         self.n_times = int(n_times)

@@ -51,9 +51,9 @@ import jax
 import jax.numpy as jnp
 from jax import Array
 
-from jaxdelay.loop.closed_loop import ClosedLoop
-from jaxdelay.model.plant import join_state
+from jaxdelay.loop.closed_loop import ClosedLoop, rest_state
 from jaxdelay.reference.base import AbstractReference
+from jaxdelay.validate import check_finite, check_int, is_concrete
 
 __all__ = [
     "POINTS",
@@ -140,8 +140,7 @@ def held_loop(loop: ClosedLoop, t) -> ClosedLoop:
 
 def nominal_state(loop: ClosedLoop, t=0.0) -> Array:
     """y = (x, z) at rest on the reference at time ``t``: x = (q_r(t), 0), z = 0; ``(m,)``."""
-    q_r = loop.reference(t).q
-    x = join_state(q_r, jnp.zeros_like(q_r))
+    x = rest_state(loop.reference, t)
     return jnp.concatenate([x, jnp.zeros(loop.controller.state_size, dtype=x.dtype)])
 
 
@@ -189,8 +188,7 @@ def equilibrium(
     the implicit-function theorem).
     """
     loop, t = _check_loop(loop, t)
-    if isinstance(iterations, bool) or not isinstance(iterations, int) or iterations < 1:
-        raise ValueError(f"iterations must be an int >= 1; got {iterations!r}")
+    iterations = check_int("iterations", iterations, 1)
     held = held_loop(loop, t)
     y0 = nominal_state(loop, t) if y0 is None else _check_point("y0", y0, loop.size)
     y, ok, r, count = _newton_jit(held, t, y0, iterations, rtol, atol)
@@ -210,9 +208,7 @@ def _check_point(name, value, m):
     arr = jnp.asarray(value, dtype=jnp.result_type(float))
     if arr.shape != (m,):
         raise ValueError(f"{name} must have shape ({m},) = the loop state (x, z); got {arr.shape}")
-    if not isinstance(arr, jax.core.Tracer) and not bool(jnp.all(jnp.isfinite(arr))):
-        raise ValueError(f"{name} must have only finite entries")
-    return arr
+    return check_finite(name, arr)
 
 
 _newton_jit = eqx.filter_jit(_newton)
@@ -225,10 +221,6 @@ def _linearize(loop: ClosedLoop, t, y, y_delayed):
     x = y[: 2 * loop.plant.n]
     B = jax.jacfwd(loop.plant, argnums=1)(x, u)
     return A0, A1, B, u, loop(t, y, y_delayed)
-
-
-def _is_concrete(*arrays) -> bool:
-    return not any(isinstance(a, jax.core.Tracer) for a in arrays)
 
 
 def linearize(
@@ -282,7 +274,7 @@ def linearize(
     A0, A1, B, u, r = _linearize(loop, t, y, y_delayed)
     if converged is None:
         converged = jnp.linalg.norm(r) <= _tolerance(y, rtol, atol)
-    if warn and _is_concrete(r, converged) and not bool(converged):
+    if warn and is_concrete((r, converged)) and not bool(converged):
         warnings.warn(
             f"linearize: the nominal point is not an equilibrium, residual ||F(t, y, y_d)|| = "
             f"{float(jnp.linalg.norm(r)):.3g} (F = {[float(v) for v in r]}); the linear "

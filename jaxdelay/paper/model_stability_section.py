@@ -27,6 +27,7 @@ from jaxdelay.paper.simulation_section import controllers as simulation_controll
 from jaxdelay.reference import JointStep
 from jaxdelay.stability import critical_delay_info, rightmost_roots_info, theorem1
 from jaxdelay.stability.charts import chart_critical_delay, tau_chart, theorem1_chart
+from jaxdelay.validate import check_int
 
 #: controller keys accepted by :func:`model_stability_section` (and the CLI)
 CONTROLLERS = ("pd", "pid", "computed-torque")
@@ -91,8 +92,7 @@ def model_stability_section(
     tau = float(tau)
     if not np.isfinite(tau) or tau < 0:
         raise ValueError(f"tau must be a finite delay >= 0 [s]; got {tau}")
-    if isinstance(n_taus, bool) or not isinstance(n_taus, int) or n_taus < 2:
-        raise ValueError(f"n_taus must be an int >= 2; got {n_taus!r}")
+    check_int("n_taus", n_taus, 2)
     q0 = jnp.asarray(q0, dtype=float)
     ctrls = build_controllers(plant, q0, omega0)
     ref = JointStep(q0, q0, 0.0)

@@ -36,7 +36,13 @@ from jax import Array
 
 from jaxdelay.stability.spectrum import DEFAULT_N, spectral_abscissa
 from jaxdelay.stability.theorem1_condition import theorem1
-from jaxdelay.stability.validate import check_delay, check_grid, check_positive, check_system
+from jaxdelay.validate import (
+    check_chebyshev_degree,
+    check_delay,
+    check_grid,
+    check_positive,
+    check_system,
+)
 
 __all__ = [
     "GainChart",
@@ -47,12 +53,6 @@ __all__ = [
     "tau_chart",
     "theorem1_chart",
 ]
-
-
-def _check_N(N) -> int:
-    if isinstance(N, bool) or not isinstance(N, int | np.integer) or N < 2:
-        raise ValueError(f"N must be a Python int >= 2 (static discretisation size); got {N!r}")
-    return int(N)
 
 
 class TauChart(eqx.Module):
@@ -91,7 +91,7 @@ def tau_chart(A0: Array, A1: Array, taus, *, N: int = DEFAULT_N) -> TauChart:
     """
     A0, A1 = check_system(A0, A1)
     taus = check_grid("taus", taus, nonnegative=True)
-    N = _check_N(N)
+    N = check_chebyshev_degree("N", N)
     return TauChart(taus, _tau_chart(A0, A1, taus, N), N)
 
 
@@ -141,22 +141,30 @@ def gain_chart(
         raise ValueError(f"system must be a callable (Kp, Kv) -> (A0, A1); got {system!r}")
     Kp = check_grid("Kp", Kp)
     Kv = check_grid("Kv", Kv)
-    tau = check_delay(tau)
-    N = _check_N(N)
+    tau = check_delay("tau", tau)
+    N = check_chebyshev_degree("N", N)
     shapes = jax.eval_shape(system, Kp[0], Kv[0])
     if not (isinstance(shapes, tuple | list) and len(shapes) == 2):
         raise ValueError("system must return a pair (A0, A1)")
     check_system(np.zeros(shapes[0].shape), np.zeros(shapes[1].shape))
+    return GainChart(Kp, Kv, _gain_chart(system, Kp, Kv, tau, N), tau, N)
 
-    @jax.jit
-    def run(kp, kv, t):
-        def one(p, v):
-            A0, A1 = system(p, v)
-            return spectral_abscissa(A0, A1, t, N=N)
 
-        return jax.vmap(lambda v: jax.vmap(lambda p: one(p, v))(kp))(kv)
+# Module level, so that the compiled function is cached across calls: a second call with the
+# same ``system`` (the same callable object, or an equal equinox Module) and grid shapes does
+# not retrace. filter_jit treats ``system``'s arrays as traced and the rest (a function, ``N``)
+# as static.
+@eqx.filter_jit
+def _gain_chart(system, Kp, Kv, tau, N):
+    def one(p, v):
+        A0, A1 = system(p, v)
+        return spectral_abscissa(A0, A1, tau, N=N)
 
-    return GainChart(Kp, Kv, run(Kp, Kv, tau), tau, N)
+    return jax.vmap(lambda v: jax.vmap(lambda p: one(p, v))(Kp))(Kv)
+
+
+#: one compiled abscissa per (N, shapes), shared by every bisection of every call
+_abscissa = jax.jit(spectral_abscissa, static_argnames=("N",))
 
 
 class Theorem1Chart(eqx.Module):
@@ -212,8 +220,8 @@ def theorem1_chart(
     """
     A0, A1 = check_system(A0, A1)
     taus = check_grid("taus", taus, nonnegative=True)
-    alpha = check_positive(alpha, "alpha")
-    beta = check_positive(beta, "beta")
+    alpha = check_positive("alpha", alpha, shape=())
+    beta = check_positive("beta", beta, shape=())
     if variant not in ("theorem", "proof"):
         raise ValueError(f"variant must be 'theorem' or 'proof'; got {variant!r}")
     if chart is None:
@@ -280,7 +288,7 @@ def chart_critical_delay(
     if np.isnan(sa[i]):
         return float("nan"), chart
     lo, hi = float(t[i - 1]), float(t[i])
-    f = jax.jit(partial(spectral_abscissa, N=chart.N))
+    f = partial(_abscissa, N=chart.N)
     for _ in range(bisections):
         if hi - lo <= rtol * hi:
             break
