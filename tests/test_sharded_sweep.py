@@ -8,9 +8,10 @@ block the calling pool thread on a ``BlockingCounter`` until they are done. That
 four devices reach the batched ``dgeev`` together, all four pool threads wait for chunks that
 no thread is left to run: a deadlock (no CPU use, no error). Pinning the process to one core
 does not help (the pool still has 4 threads). A batch of one is never split (ParallelBatchMap
-runs it inline), so here each device gets exactly one delay: 3 delays padded to 4 over 4
-devices, which still checks the padding. A stress loop of the same sweep hung within a few
-calls with 2 or 3 delays per device and ran 1000 calls with 1 per device.
+runs it inline). A stress loop of the same sweep hung within a few calls with 2 or 3 delays per
+device and ran 1000 calls with 1 per device, so on CPU devices the sweep maps each device's
+slice one delay at a time (``jaxdelay.design.sweep.batched``); here 7 delays padded to 8 put two
+on each device, which hung before that change.
 """
 
 import os
@@ -36,14 +37,14 @@ motor = DCMotors(**{k: getattr(m, k)[:1] for k in ("R_R", "J_M", "N_v", "C_M", "
 d = DesignProblem(Plant(chain, motor), JointStep([0.0], [0.01], 0.1), 0.05, 0.5, 4e-3,
                   (Tracking(0.01),), x0=jnp.zeros(2))
 g = DelayedPD(30.0 * motor.back_emf_gain(), 0.02 * motor.back_emf_gain())
-taus = np.linspace(0.0, 0.1, 3)  # padded to 4: one delay per device (see the module docstring)
+taus = np.linspace(0.0, 0.1, 7)  # padded to 8: two delays per device (see the module docstring)
 a = delay_sweep(d, g, taus, shard=True).metrics.to_dict()
 b = delay_sweep(d, g, taus, shard=False).metrics.to_dict()
 for k in a:
     np.testing.assert_allclose(a[k], b[k], rtol=1e-12, atol=1e-15)
 placed, size = shard_batch(taus, batch_sharding())
 out = _delay_metrics(d, g, placed, None, batch_sharding())
-assert size == 3 and out.abscissa.shape == (4,)
+assert size == 7 and out.abscissa.shape == (8,)
 assert len(out.abscissa.sharding.device_set) == 4
 print("SHARDED-OK")
 """
@@ -69,7 +70,7 @@ def test_sharded_sweep_matches_single_device_on_a_forced_four_device_mesh():
     except subprocess.TimeoutExpired:
         pytest.fail(
             f"the four-device sweep did not finish in {TIMEOUT_S} s: most likely the jaxlib "
-            "ParallelBatchMap deadlock described in this module's docstring (more than one "
-            "delay per device, or a jaxlib that splits single-matrix batches)"
+            "ParallelBatchMap deadlock described in this module's docstring (a batched "
+            "eigenvalue call per device again, or a jaxlib that splits single-matrix batches)"
         )
     assert "SHARDED-OK" in r.stdout, r.stderr[-3000:]

@@ -109,10 +109,18 @@ def _check_taus(taus) -> np.ndarray:
 
 def batched(fn, sharding: NamedSharding | None):
     """``jax.vmap(fn)`` over a leading axis; with a sharding, each device maps its own slice
-    (``jax.shard_map``, no collectives)."""
-    mapped = jax.vmap(fn)
+    (``jax.shard_map``, no collectives).
+
+    On several CPU devices each device runs its slice one item at a time (``lax.map``): XLA:CPU's
+    batched LAPACK eigenvalue kernel (behind the spectrum) splits a batch over the intra-op
+    thread pool and blocks its caller until the chunks finish, and with as many devices as pool
+    threads every thread can end up waiting (a deadlock; ``tests/test_sharded_sweep.py``). A
+    batch of one runs inline. On a CPU the vmapped and the looped slice cost about the same.
+    """
     if sharding is None:
-        return mapped
+        return jax.vmap(fn)
+    on_cpu = all(d.platform == "cpu" for d in sharding.mesh.devices.flat)
+    mapped = (lambda x: jax.lax.map(fn, x)) if on_cpu else jax.vmap(fn)
     spec = sharding.spec
     return jax.shard_map(mapped, mesh=sharding.mesh, in_specs=spec, out_specs=spec, check_vma=False)
 
