@@ -5,29 +5,18 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from _plants import slide as one_joint_slide
 
 from jaxdelay.design import learn_pd_gains, pd_design
 from jaxdelay.loop.linearization import linearize
-from jaxdelay.model import DCMotors, OpenChain, Plant
 from jaxdelay.optimize import minimize
-from jaxdelay.paper import paper_motors
 from jaxdelay.reference import JointStep
 from jaxdelay.stability import spectral_abscissa
 
 
 @pytest.fixture(scope="module")
 def slide():
-    chain = OpenChain(
-        "P",
-        axes=[[1, 0, 0]],
-        link_vectors=[[0.1, 0, 0]],
-        com=[[0.05, 0, 0]],
-        masses=[0.5],
-        gravity=(0, 0, 0),
-    )
-    m = paper_motors()
-    motor = DCMotors(**{k: getattr(m, k)[:1] for k in ("R_R", "J_M", "N_v", "C_M", "C_E", "N_m")})
-    return Plant(chain, motor)
+    return one_joint_slide()
 
 
 def _design(plant, **kw):

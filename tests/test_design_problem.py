@@ -7,6 +7,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from _plants import slide as one_joint_slide
 
 import jaxdelay.design as jdd
 from jaxdelay.control import (
@@ -15,29 +16,13 @@ from jaxdelay.control import (
     DelayedPID,
     GravityCompensation,
 )
-from jaxdelay.model import DCMotors, OpenChain, Plant
-from jaxdelay.paper import paper_motors
 from jaxdelay.reference import JointStep
 from jaxdelay.stability import state_weight
 
 
-def _slide(gravity=(0, 0, 0)):
-    chain = OpenChain(
-        "P",
-        axes=[[1, 0, 0]],
-        link_vectors=[[0.1, 0, 0]],
-        com=[[0.05, 0, 0]],
-        masses=[0.5],
-        gravity=gravity,
-    )
-    m = paper_motors()
-    motor = DCMotors(**{k: getattr(m, k)[:1] for k in ("R_R", "J_M", "N_v", "C_M", "C_E", "N_m")})
-    return Plant(chain, motor)
-
-
 @pytest.fixture(scope="module")
 def slide():
-    return _slide()
+    return one_joint_slide()
 
 
 REF = JointStep([0.0], [0.01], 0.1)
@@ -164,7 +149,7 @@ def test_pd_with_gravity_compensation_learns_only_its_gains():
     """Under gravity along the slide the compensated PD is designable: learning lowers the loss and
     the controller's model (its own leaves) stays fixed. (The gradient through the equilibrium
     under gravity is checked against finite differences in test_gravity.py.)"""
-    plant = _slide(gravity=(-9.81, 0, 0))
+    plant = one_joint_slide(gravity=(-9.81, 0, 0))
     problem = jdd.DesignProblem(plant, REF, 0.05, 0.3, 5e-3, (jdd.Tracking(0.01),))
     pd = DelayedPD(1.0, 0.01, gravity=GravityCompensation(plant))
     res = jdd.learn(problem, pd, max_steps=15, learning_rate=0.2, progress=False)

@@ -58,27 +58,18 @@ def _solve(**kw):
 
 def _design(**kw):
     def run(tmp):
+        from _plants import slide
+
         from jaxdelay.design import pd_design
         from jaxdelay.reference import JointStep
 
-        plant = _one_joint_plant()
+        plant = slide()
         args = dict(tau=0.05, t1=0.5, dt=0.01, scale=0.01)
         args.update(kw)
         return pd_design(plant, JointStep([0.0], [0.01], 0.1), args.pop("tau"), args.pop("t1"),
                          args.pop("dt"), args.pop("scale"), x0=jnp.zeros(2), **args)  # fmt: skip
 
     return run
-
-
-def _one_joint_plant():
-    from jaxdelay.model import DCMotors, OpenChain, Plant
-    from jaxdelay.paper import paper_motors
-
-    chain = OpenChain("P", axes=[[1, 0, 0]], link_vectors=[[0.1, 0, 0]], com=[[0.05, 0, 0]],
-                      masses=[0.5], gravity=(0, 0, 0))  # fmt: skip
-    m = paper_motors()
-    keys = ("R_R", "J_M", "N_v", "C_M", "C_E", "N_m")
-    return Plant(chain, DCMotors(**{k: getattr(m, k)[:1] for k in keys}))
 
 
 def _gains_without_kv(tmp):

@@ -5,6 +5,7 @@ optimisation; and no retracing for a repeated call or a new size in the same buc
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from _plants import slide as one_joint_slide
 
 import jaxdelay.design as jdd
 from jaxdelay.control import DelayedPD
@@ -13,22 +14,10 @@ from jaxdelay.design.sweep import bucket_size, critical_delays, delay_sweep, gai
 from jaxdelay.optimize import minimize_scan
 from jaxdelay.reference import JointStep
 
-SLIDE = """
-from jaxdelay.model import DCMotors, OpenChain, Plant
-from jaxdelay.paper import paper_motors
-chain = OpenChain("P", axes=[[1, 0, 0]], link_vectors=[[0.1, 0, 0]], com=[[0.05, 0, 0]],
-                  masses=[0.5], gravity=(0, 0, 0))
-m = paper_motors()
-motor = DCMotors(**{k: getattr(m, k)[:1] for k in ("R_R", "J_M", "N_v", "C_M", "C_E", "N_m")})
-plant = Plant(chain, motor)
-"""
-
 
 @pytest.fixture(scope="module")
 def plant():
-    ns = {}
-    exec(SLIDE, ns)
-    return ns["plant"]
+    return one_joint_slide()
 
 
 @pytest.fixture(scope="module")
