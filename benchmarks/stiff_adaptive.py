@@ -339,7 +339,7 @@ def jaxdelay_adaptive_candidate(t1, settings):
             lambda rtol: jd.solve_dde(
                 loop, y0, TAU, t1, rtol=rtol, atol=rtol * ATOL_PER_RTOL,
                 saveat=jnp.asarray(samples), jump_times=jnp.asarray([T_JUMP]),
-                max_steps=16384, history_steps=4096,
+                max_steps=16384,
             )
         )  # fmt: skip
 

@@ -97,6 +97,8 @@ def test_zero_delay_is_the_ode_and_matches_expm():
 
 
 def test_stiff_linear_dde_matches_scipy_radau_method_of_steps():
+    """Over 1000 steps fall in one delay here: the former ring-buffer history of the last 1024
+    steps (the default) stopped with HISTORY_OVERFLOW; every accepted step is the history now."""
     from scipy.integrate import solve_ivp
 
     lam = np.array([-1.0, -3e3, -4e7])
@@ -127,11 +129,12 @@ def test_stiff_linear_dde_matches_scipy_radau_method_of_steps():
         rtol=1e-8,
         atol=1e-11,
         saveat=jnp.asarray(samples),
-        history_steps=8192,
-        max_steps=20000,
+        max_steps=8192,
         jump_times=jnp.asarray([0.4]),
     )
     assert int(sol.result) == 0
+    window = np.asarray(sol.dense.t_start[: int(sol.num_steps)])
+    assert np.max(np.searchsorted(window, window + tau) - np.arange(window.size)) > 1024
     np.testing.assert_allclose(np.asarray(sol.xs), ref, rtol=1e-6, atol=1e-9)
 
 
@@ -191,9 +194,6 @@ def test_failures_are_flagged_not_hidden():
     f = forced(-1.0, 1.0, 0.5)
     few = solve_dde(f, jnp.ones(1), 0.3, 5.0, rtol=1e-10, atol=1e-12, max_steps=10)
     assert int(few.result) & RESULTS.MAX_STEPS_REACHED
-    short = solve_dde(f, jnp.ones(1), 0.3, 5.0, rtol=1e-12, atol=1e-14, history_steps=2,
-                      jump_times=jnp.asarray([0.5]))  # fmt: skip
-    assert int(short.result) & RESULTS.HISTORY_OVERFLOW
     blowup = solve_dde(lambda t, x, xd, a: x * xd, jnp.ones(1), 0.0, 2.0)  # x = 1/(1 - t)
     assert int(blowup.result) & RESULTS.DIVERGED
     assert 0.9 < float(blowup.divergence_time) <= 1.0 + 1e-6
@@ -222,3 +222,61 @@ def test_dense_output_between_steps_is_third_order_accurate():
     np.testing.assert_allclose(np.asarray(sol.dense.evaluate(ts)[:, 0]), exact, atol=1e-8)
     n = int(sol.num_steps)
     assert float(sol.ts[n]) == 3.0 and float(sol.ts[-1]) == 3.0  # padding repeats the end
+
+
+def radau_method_of_steps(f, jac, y0, tau, breakpoints, samples, rtol, jumps=()):
+    """scipy Radau from breakpoint to breakpoint (each interval at most tau long, so the delayed
+    state always comes from intervals already solved); ``f(t, y, y_delayed)`` in numpy, which
+    jumps in ``t`` at ``jumps`` (right-continuous): an interval ending on one sees its left
+    limit."""
+    from scipy.integrate import solve_ivp
+
+    starts, pieces, y = [], [], np.asarray(y0, float)
+
+    def history(s):
+        if s <= 0.0:
+            return np.asarray(y0, float)
+        return pieces[np.searchsorted(starts, s, side="right") - 1](s)
+
+    for a, b in zip(breakpoints[:-1], breakpoints[1:], strict=True):
+        end = np.nextafter(b, -np.inf) if np.any(np.isclose(b, jumps, rtol=0, atol=1e-14)) else b
+        r = solve_ivp(lambda s, yy, end=end: f(min(s, end), yy, history(s - tau)), (a, b), y,
+                      method="Radau", rtol=rtol, atol=rtol * 1e-2, dense_output=True,
+                      jac=lambda s, yy: jac(s, yy, history(s - tau)))  # fmt: skip
+        starts.append(a)
+        pieces.append(r.sol)
+        y = r.y[:, -1]
+    return np.stack([history(s) for s in samples])
+
+
+@pytest.mark.slow
+def test_paper_pd_loop_at_tight_tolerance_matches_scipy_radau():
+    """The paper's PD loop (Kv = 0.5 N_v C_E, tau = 0.2 s) at rtol 1e-9: the step's echoes put
+    over 3000 steps in one delay by t = 0.6 s, where the former ring buffer of the last 1024
+    steps stopped with HISTORY_OVERFLOW (the solver reads every accepted step now)."""
+    import jaxdelay as jd
+    from jaxdelay.control import DelayedPD
+    from jaxdelay.loop.closed_loop import rest_state
+    from jaxdelay.paper.references import AMPLITUDE
+
+    plant = jd.paper_plant()
+    q0 = jnp.asarray(jd.paper.PAPER_Q0)
+    nvce = plant.motors.back_emf_gain()
+    ref = jd.reference.JointStep(q0, q0 + jnp.asarray(AMPLITUDE), 0.1)
+    loop = jd.ClosedLoop(plant, DelayedPD(5.0 * nvce, 0.5 * nvce), ref)
+    y0 = rest_state(ref)
+    tau, t1 = 0.2, 0.6
+    samples = np.linspace(0.05, t1, 12)
+    sol = solve_dde(loop, y0, tau, t1, rtol=1e-9, atol=1e-11, saveat=jnp.asarray(samples),
+                    jump_times=ref.jump_times(), max_steps=8192)  # fmt: skip
+    assert int(sol.result) == RESULTS.SUCCESSFUL
+    f = jax.jit(lambda t, y, yd: loop(t, y, yd))
+    jac = jax.jit(jax.jacfwd(lambda t, y, yd: loop(t, y, yd), argnums=1))
+    breaks = np.unique(np.round(np.r_[np.arange(0.0, t1, tau), np.arange(0.1, t1, tau), t1], 12))
+    truth = radau_method_of_steps(
+        lambda t, y, yd: np.asarray(f(t, y, yd)), lambda t, y, yd: np.asarray(jac(t, y, yd)),
+        y0, tau, breaks, samples, rtol=1e-11, jumps=(0.1,),
+    )  # fmt: skip
+    q = np.s_[:, 0:10:2]
+    rel = np.abs(np.asarray(sol.xs)[q] - truth[q]) / np.asarray(AMPLITUDE)
+    assert np.max(rel) < 1e-9, np.max(rel)  # measured 8e-12

@@ -17,8 +17,8 @@ bounded by its checkpoints) over attempted steps:
    evaluates its ``c = 1`` stages at the left limit of the jump time.
 3. **Step.** Rodas4 (:mod:`jaxdelay.solver.rodas4`) with the exact Jacobian ``df/dx`` (plus
    ``df/dx_delayed`` when ``tau == 0``: then the problem is the ODE ``x' = f(t, x, x)``), the
-   time derivative ``f_t`` through the history, and the delayed state read from the dense history
-   (:mod:`jaxdelay.solver.step_history`).
+   time derivative ``f_t`` through the history, and the delayed state read from the dense output
+   of the accepted steps (:class:`jaxdelay.solver.solution.DenseSolution`).
 4. **Control.** Weighted RMS norm of the error estimate,
    ``err = rms(U_6 / (atol + rtol max(|x|, |x_new|)))``; accept if ``err <= 1``; new size by the
    PI controller of Gustafsson (exponents ``0.7 / 4`` and ``0.4 / 4``), safety 0.9, factor in
@@ -28,8 +28,15 @@ bounded by its checkpoints) over attempted steps:
    the discrete solution on that moving mesh (discretise-then-optimise, as diffrax's default
    adjoint), checked against finite differences and closed forms in the tests.
 
-Every accepted step's dense output is written to output buffers (``max_steps`` long), from
-which :class:`jaxdelay.solver.Solution` evaluates the solution at any time.
+Every accepted step's dense output is written to one record of ``max_steps`` steps, the
+:class:`~jaxdelay.solver.solution.DenseSolution`, which is both the delayed state's history and
+the solution's dense output. The history therefore reaches back to ``t0`` whatever the number of
+steps per delay (a ring buffer of the last steps, as this solver had before, overflows at tight
+tolerances: over 3000 steps fall in one delay of the paper's PD loop at rtol 1e-9), and memory is
+bounded by ``max_steps``. The step holding each delayed time is found by a binary search of the
+step start times, for all stages of a step at once. Inside the checkpointed loop the record's
+arrays are write-once buffers (step ``i`` is written when accepted and read only by later
+steps), so reverse mode keeps them once instead of in every checkpoint.
 """
 
 from __future__ import annotations
@@ -41,9 +48,8 @@ import equinox.internal as eqxi
 import jax
 import jax.numpy as jnp
 
-from .rodas4 import RODAS4, RosenbrockTableau, rosenbrock_step
+from .rodas4 import RODAS4, RosenbrockTableau, rosenbrock_step, stage_times
 from .solution import RESULTS, DenseSolution
-from .step_history import StepHistory
 
 __all__ = ["adaptive_solve", "next_breakpoint"]
 
@@ -90,18 +96,11 @@ class _State(eqx.Module):
     h: jax.Array  # proposed size of the next step
     err_prev: jax.Array  # error of the last accepted step (PI control)
     rejected_last: jax.Array
-    history: StepHistory
-    n_accepted: jax.Array
+    # every accepted step: the delayed state's history and the output (write-once buffers)
+    steps: DenseSolution
     n_rejected: jax.Array
     result: jax.Array
     divergence_time: jax.Array
-    # output buffers (write-only inside the loop)
-    out_t: jax.Array
-    out_h: jax.Array
-    out_x0: jax.Array
-    out_x1: jax.Array
-    out_k1: jax.Array
-    out_k2: jax.Array
 
 
 class AdaptiveOutput(eqx.Module):
@@ -145,7 +144,6 @@ def adaptive_solve(
     atol,
     jump_times,
     max_steps: int,
-    history_steps: int,
     dt0=None,
     divergence_bound: float = float("inf"),
     tableau: RosenbrockTableau = RODAS4,
@@ -162,10 +160,9 @@ def adaptive_solve(
     rtol = jnp.asarray(rtol, dtype)
     atol = jnp.broadcast_to(jnp.asarray(atol, dtype), (n,))
 
-    def delayed(history, s, x_stage):
+    def delayed(steps, s, x_stage, idx):
         # tau == 0: the delayed state is the stage state itself (the ODE x' = f(t, x, x))
-        x_hist, overflow = history(s, past, t0)
-        return jnp.where(no_delay, x_stage, x_hist), overflow & ~no_delay
+        return jnp.where(no_delay, x_stage, steps.delayed_state(s, past, t0, idx))
 
     x_delayed0 = jnp.where(no_delay, x0, jnp.asarray(past(t0a - tau), dtype))
     f_init = vector_field(t0a, x0, x_delayed0, args)
@@ -178,7 +175,7 @@ def adaptive_solve(
     h_init = jax.lax.stop_gradient(h_init)
 
     def body(state: _State) -> _State:
-        t, x, history = state.t, state.x, state.history
+        t, x, steps = state.t, state.x, state.steps
         # --- step size: proposal, delay bound, next breakpoint, end ---------------------
         h = state.h
         h = jnp.where(no_delay, h, jnp.minimum(h, tau))
@@ -194,12 +191,14 @@ def adaptive_solve(
         end_stage_time = jnp.where(on_bp & next_is_jump, t_end + ulp_below, t_end)
 
         # --- one Rodas4 step -----------------------------------------------------------
-        xd0, overflow0 = delayed(history, t - tau, x)
+        # the steps holding the delayed times of all stages, in one vectorised search (one
+        # search per stage, inside the stage loop, made the common case 10-25 % slower)
+        query_steps = steps.step_of(stage_times(tableau, t, h, end_stage_time) - tau)
 
         def f_of_state_time(z, tt):
             # the delayed state moves with t (through the history) but not with x, except
-            # for tau == 0, where it is the state itself
-            xd, _ = delayed(history, tt - tau, z)
+            # for tau == 0, where it is the state itself; tt - tau is in stage 0's step
+            xd = delayed(steps, tt - tau, z, query_steps[0])
             return vector_field(tt, z, jnp.where(no_delay, z, xd), args)
 
         # f, df/dx and df/dt from one batched JVP (the vector field is traced once)
@@ -207,13 +206,10 @@ def adaptive_solve(
         f0s, tangents = jax.vmap(lambda v: jax.jvp(f_of_state_time, (x, t), (v[:n], v[n])))(basis)
         f0, jac, f_t = f0s[0], tangents[:n].T, tangents[n]
 
-        def stage_field(ts, xs):
-            xd, _ = delayed(history, ts - tau, xs)
-            return vector_field(ts, xs, xd, args)
+        def stage_field(i, ts, xs):
+            return vector_field(ts, xs, delayed(steps, ts - tau, xs, query_steps[i]), args)
 
         step = rosenbrock_step(tableau, stage_field, t, x, h, jac, f0, f_t, end_stage_time)
-        # every stage reads at or after t - tau: only the first query can reach farthest back
-        overflow = overflow0
 
         # --- error control -------------------------------------------------------------
         scale = atol + rtol * jnp.maximum(jnp.abs(x), jnp.abs(step.x_new))
@@ -239,15 +235,8 @@ def adaptive_solve(
         h_next = jax.lax.stop_gradient(h_next)
 
         # --- bookkeeping ---------------------------------------------------------------
-        i = state.n_accepted
-        out_t = state.out_t.at[i].set(t, pred=accept)
-        out_h = state.out_h.at[i].set(h, pred=accept)
-        out_x0 = state.out_x0.at[i].set(x, pred=accept)
-        out_x1 = state.out_x1.at[i].set(step.x_new, pred=accept)
-        out_k1 = state.out_k1.at[i].set(step.k1, pred=accept)
-        out_k2 = state.out_k2.at[i].set(step.k2, pred=accept)
-        history = history.push(accept, t, h, x, step.x_new, step.k1, step.k2)
-        result = state.result | jnp.where(accept & overflow, RESULTS.HISTORY_OVERFLOW, 0)
+        steps = steps.write(accept, t, h, x, step.x_new, step.k1, step.k2)
+        result = state.result
         # a step size collapsing to rounding level, or a step that no longer advances t: a
         # finite-time blow-up (or an error test that cannot be met); reported as diverged
         collapsed = ~accept & (h_next <= 1e-14 * jnp.maximum(jnp.abs(t), 1.0))
@@ -265,63 +254,40 @@ def adaptive_solve(
             h=h_next,
             err_prev=jnp.where(accept, err_safe, state.err_prev),
             rejected_last=~accept,
-            history=history,
-            n_accepted=i + accept.astype(jnp.int32),
+            steps=steps,
             n_rejected=state.n_rejected + (~accept).astype(jnp.int32),
             result=result,
             divergence_time=divergence_time,
-            out_t=out_t,
-            out_h=out_h,
-            out_x0=out_x0,
-            out_x1=out_x1,
-            out_k1=out_k1,
-            out_k2=out_k2,
         )
 
     def cond(state: _State):
         return (state.t < t1a) & (state.result == 0)
 
-    zeros = jnp.zeros((max_steps, n), dtype)
     init = _State(
         t=t0a,
         x=x0,
         h=h_init,
         err_prev=jnp.asarray(1.0, dtype),
         rejected_last=jnp.asarray(False),
-        history=StepHistory.empty(history_steps, n, dtype),
-        n_accepted=jnp.asarray(0, jnp.int32),
+        steps=DenseSolution.empty(max_steps, n, dtype),
         n_rejected=jnp.asarray(0, jnp.int32),
         result=jnp.asarray(0, jnp.int32),
         divergence_time=jnp.asarray(jnp.inf, dtype),
-        out_t=jnp.full((max_steps,), jnp.inf, dtype),
-        out_h=jnp.ones((max_steps,), dtype),
-        out_x0=zeros,
-        out_x1=zeros,
-        out_k1=zeros,
-        out_k2=zeros,
     )
     final = eqxi.while_loop(
         cond,
         body,
         init,
         max_steps=max_steps,
-        buffers=lambda s: (s.out_t, s.out_h, s.out_x0, s.out_x1, s.out_k1, s.out_k2),
+        buffers=lambda s: (s.steps.t_start, s.steps.h, s.steps.x0, s.steps.x1, s.steps.k1,
+                           s.steps.k2),  # fmt: skip
         kind="checkpointed",
     )
     result = final.result | jnp.where(
         (final.t < t1a) & (final.result == 0), RESULTS.MAX_STEPS_REACHED, 0
     )
-    dense = DenseSolution(
-        t_start=final.out_t,
-        h=final.out_h,
-        x0=final.out_x0,
-        x1=final.out_x1,
-        k1=final.out_k1,
-        k2=final.out_k2,
-        num_steps=final.n_accepted,
-    )
     return AdaptiveOutput(
-        dense=dense,
+        dense=final.steps,
         num_rejected=final.n_rejected,
         result=result.astype(jnp.int32),
         divergence_time=final.divergence_time,

@@ -33,7 +33,7 @@ import jax.numpy as jnp
 import jax.scipy.linalg as jsl
 import numpy as np
 
-__all__ = ["RODAS4", "RosenbrockTableau", "rosenbrock_step"]
+__all__ = ["RODAS4", "RosenbrockTableau", "rosenbrock_step", "stage_times"]
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -110,6 +110,15 @@ def dense_output(theta, x0, x1, k1, k2):
     return om * x0 + theta * (x1 + om * (k1 + theta * k2))
 
 
+def stage_times(tableau: RosenbrockTableau, t, h, end_time=None) -> jax.Array:
+    """``(s,)`` the stage times ``t + c_i h``; ``end_time`` (if given) for the stages with
+    ``c_i = 1`` (the left limit of a jump time that the step ends on)."""
+    times = t + jnp.asarray(tableau.c, jnp.result_type(t)) * h
+    if end_time is None:
+        return times
+    return jnp.where(jnp.asarray(tableau.c) == 1.0, end_time, times)
+
+
 def rosenbrock_step(
     tableau: RosenbrockTableau,
     stage_field: Callable[[jax.Array, jax.Array], jax.Array],
@@ -125,7 +134,8 @@ def rosenbrock_step(
 
     Args:
         tableau: the method's coefficients.
-        stage_field: ``(t_stage, x_stage) -> f`` (the delayed state is read inside).
+        stage_field: ``(i, t_stage, x_stage) -> f`` for stage ``i`` (the delayed state is read
+            inside).
         t, x, h: step start, state ``(n,)`` and step size.
         jac: ``(n, n)`` Jacobian ``df/dx`` at ``(t, x)``.
         f0: ``f(t, x)`` (the first stage's vector field, computed by the caller).
@@ -143,13 +153,11 @@ def rosenbrock_step(
     a = jnp.asarray(tableau.a, dtype)
     c_over_h = jnp.asarray(tableau.C, dtype) / h
     d_h = jnp.asarray(tableau.d, dtype) * h
-    stage_times = t + jnp.asarray(tableau.c, dtype) * h
-    if end_time is not None:
-        stage_times = jnp.where(jnp.asarray(tableau.c) == 1.0, end_time, stage_times)
+    times = stage_times(tableau, t, h, end_time)
     us = jnp.zeros((s, n), dtype).at[0].set(jsl.lu_solve(lu, f0 + d_h[0] * f_t))
 
     def stage(i, us):
-        fi = stage_field(stage_times[i], x + a[i] @ us)
+        fi = stage_field(i, times[i], x + a[i] @ us)
         return us.at[i].set(jsl.lu_solve(lu, fi + c_over_h[i] @ us + d_h[i] * f_t))
 
     us = jax.lax.fori_loop(1, s, stage, us)

@@ -3,13 +3,18 @@
 from __future__ import annotations
 
 import enum
+from collections.abc import Callable
 
 import equinox as eqx
+from equinox.internal import buffer_at_set
 import jax
 import jax.numpy as jnp
 import numpy as np
 
 from .rodas4 import dense_output
+
+# jnp.searchsorted's algorithm for locating a step: see DenseSolution._step_of
+_SEARCH = "scan_unrolled"
 
 __all__ = [
     "RESULTS",
@@ -34,8 +39,6 @@ class RESULTS(enum.IntFlag):
     - ``BOUND_EXCEEDED = 4``: a state's largest component passed ``divergence_bound``
       (``max_i |x_i| > bound``) while still finite: divergence before overflow.
       :attr:`Solution.divergence_time` is the first grid time of either kind of divergence.
-    - ``HISTORY_OVERFLOW = 8`` (adaptive steps): a delayed state older than the stored
-      window of ``history_steps`` steps was needed; raise ``history_steps``.
     - ``MAX_STEPS_REACHED = 16`` (adaptive steps): ``max_steps`` step attempts did not reach
       ``t1``; the solution is valid up to the last accepted step.
 
@@ -49,7 +52,6 @@ class RESULTS(enum.IntFlag):
     DIVERGED = 1
     DELAY_OUT_OF_RANGE = 2
     BOUND_EXCEEDED = 4
-    HISTORY_OVERFLOW = 8
     MAX_STEPS_REACHED = 16
 
     @staticmethod
@@ -65,7 +67,6 @@ _DESCRIPTIONS = {
     RESULTS.DIVERGED: "diverged (non-finite state)",
     RESULTS.DELAY_OUT_OF_RANGE: "delay outside [0, max_delay] (clipped)",
     RESULTS.BOUND_EXCEEDED: "diverged (state beyond divergence_bound)",
-    RESULTS.HISTORY_OVERFLOW: "delayed state older than the stored history (raise history_steps)",
     RESULTS.MAX_STEPS_REACHED: "max_steps reached before t1 (raise max_steps or loosen rtol)",
 }
 
@@ -93,6 +94,12 @@ class SolverFailedError(RuntimeError):
 class DenseSolution(eqx.Module):
     """The accepted steps of an adaptive solve with their dense output (Rodas4's extension).
 
+    One record serves twice: inside the solver it is the delayed state's history (every accepted
+    step is kept, so any ``t - tau`` back to ``t0`` is found, whatever the number of steps per
+    delay), and afterwards it is the solution's dense output. Inside the solver's checkpointed
+    loop the arrays are write-once buffers: step ``i`` is written when it is accepted and read
+    only by later steps, which is what lets reverse mode reuse them instead of checkpointing them.
+
     Attributes:
         t_start, h: ``(S,)`` start and size of each step (``S = max_steps``; ``t_start`` is
             ``inf`` past ``num_steps``).
@@ -108,6 +115,33 @@ class DenseSolution(eqx.Module):
     k2: jax.Array
     num_steps: jax.Array
 
+    @classmethod
+    def empty(cls, size: int, n: int, dtype) -> DenseSolution:
+        zeros = jnp.zeros((size, n), dtype)
+        return cls(
+            t_start=jnp.full((size,), jnp.inf, dtype),
+            h=jnp.ones((size,), dtype),
+            x0=zeros,
+            x1=zeros,
+            k1=zeros,
+            k2=zeros,
+            num_steps=jnp.asarray(0, jnp.int32),
+        )
+
+    def _step_of(self, s) -> jax.Array:
+        """Index of the step holding ``s``: the last one starting at or before it.
+
+        A binary search of the sorted start times (unused entries are ``inf``), clamped to the
+        accepted steps: inside the solver's loop the entries past ``num_steps`` may already hold
+        later steps (when reverse mode recomputes a step), and the clamp makes the search find
+        the same step either way.
+        """
+        idx = jnp.searchsorted(self.t_start[...], s, side="right", method=_SEARCH) - 1
+        return jnp.clip(idx, 0, jnp.maximum(self.num_steps - 1, 0))
+
+    def _dense(self, idx, theta) -> jax.Array:
+        return dense_output(theta, self.x0[idx], self.x1[idx], self.k1[idx], self.k2[idx])
+
     def evaluate(self, t) -> jax.Array:
         """x(t) for times ``t`` of any shape inside the solved interval -> ``t.shape + (n,)``.
 
@@ -116,13 +150,51 @@ class DenseSolution(eqx.Module):
         """
         t = jnp.asarray(t, self.x0.dtype)
         flat = t.reshape(-1)
-        last = jnp.maximum(self.num_steps - 1, 0)
-        idx = jnp.clip(jnp.searchsorted(self.t_start, flat, side="right") - 1, 0, last)
+        idx = self._step_of(flat)
         # not clipped to [0, 1]: a clip's derivative is halved exactly on a step boundary, where
         # outputs at breakpoints sit (times outside the solved interval extrapolate the cubic)
         theta = ((flat - self.t_start[idx]) / self.h[idx])[:, None]
-        x = dense_output(theta, self.x0[idx], self.x1[idx], self.k1[idx], self.k2[idx])
-        return x.reshape(*t.shape, self.x0.shape[-1])
+        return self._dense(idx, theta).reshape(*t.shape, self.x0.shape[-1])
+
+    def step_of(self, s) -> jax.Array:
+        """Index of the step holding each time in ``s`` (any shape), clamped to the accepted
+        steps (see :meth:`delayed_state`)."""
+        return self._step_of(s)
+
+    def delayed_state(self, s, past: Callable, t0: float, idx=None) -> jax.Array:
+        """The history at a scalar time ``s``: ``past(s)`` at or before ``t0`` (and before the
+        first step is accepted), else the dense output of the step holding ``s``.
+
+        ``idx``: that step's index when the caller found it already (by :meth:`step_of`, for
+        several times in one search); it carries no derivative, so a caller may search at the
+        primal time and differentiate in ``s`` here.
+        """
+        in_past = (s <= t0) | (self.num_steps == 0)
+        idx = self._step_of(s) if idx is None else idx
+        # theta is in [0, 1] by construction and not clipped (see evaluate). Zero in the unused
+        # branch, where the step may be an unwritten one (t_start = inf): no inf or NaN reaches
+        # the gradient through the where below.
+        theta = jnp.where(in_past, 0.0, (s - self.t_start[idx]) / self.h[idx])
+        # the past for s <= t0 (argument clamped so the unused branch stays finite)
+        x_past = jnp.asarray(past(jnp.minimum(s, t0)), self.x0.dtype)
+        return jnp.where(in_past, x_past, self._dense(idx, theta))
+
+    def write(self, pred, t, h, x0, x1, k1, k2) -> DenseSolution:
+        """Store one step at index ``num_steps`` where ``pred`` (an accepted step)."""
+        i = self.num_steps
+
+        def put(buf, value):
+            return buffer_at_set(buf, i, value, pred=pred)
+
+        return DenseSolution(
+            t_start=put(self.t_start, t),
+            h=put(self.h, h),
+            x0=put(self.x0, x0),
+            x1=put(self.x1, x1),
+            k1=put(self.k1, k1),
+            k2=put(self.k2, k2),
+            num_steps=i + pred.astype(jnp.int32),
+        )
 
 
 class Solution(eqx.Module):

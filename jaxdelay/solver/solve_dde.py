@@ -167,7 +167,6 @@ def _solve_adaptive(
     t0,
     t1,
     max_steps,
-    history_steps,
     max_delay,
     divergence_bound,
 ):
@@ -188,7 +187,6 @@ def _solve_adaptive(
         atol=atol,
         jump_times=jump_times,
         max_steps=max_steps,
-        history_steps=history_steps,
         dt0=dt0,
         divergence_bound=divergence_bound,
     )
@@ -276,7 +274,7 @@ def _check_inputs(
     if tau_concrete:
         tau_val = float(np.asarray(tau))
     if max_delay is None and adaptive:
-        pass  # the adaptive history is sized in steps (history_steps), not by the delay
+        pass  # the adaptive history is every accepted step, not sized by the delay
     elif max_delay is None:
         if not tau_concrete:
             raise ValueError(
@@ -337,7 +335,7 @@ def _check_inputs(
     return t0, t1, dt, max_delay, n, dtype
 
 
-def _check_adaptive_options(rtol, atol, saveat, jump_times, max_steps, history_steps, dt0, t0, t1):
+def _check_adaptive_options(rtol, atol, saveat, jump_times, max_steps, dt0, t0, t1):
     """Validate the adaptive-step options of :func:`solve_dde`; return ``(rtol, atol)``."""
     rtol = 1e-6 if rtol is None else rtol
     atol = 1e-9 if atol is None else atol
@@ -352,7 +350,6 @@ def _check_adaptive_options(rtol, atol, saveat, jump_times, max_steps, history_s
         if float(np.asarray(rtol)) == 0.0 and np.any(np.asarray(atol) == 0.0):
             raise ValueError("rtol and atol cannot both be 0 (no error would be accepted).")
     check_int("max_steps", max_steps, 1)
-    check_int("history_steps", history_steps, 2)
     if dt0 is not None:
         check_static_float("dt0", dt0, positive=True)
     if saveat is not None:
@@ -381,7 +378,7 @@ def solve_dde(
     saveat=None,
     jump_times=(),
     max_steps: int = 4096,
-    history_steps: int = 1024,
+    history_steps: int | None = None,
     dt0: float | None = None,
     t0: float = 0.0,
     max_delay: float | None = None,
@@ -426,9 +423,11 @@ def solve_dde(
             the steps taken.
         jump_times: times where ``f`` jumps in ``t`` (a step reference): the solver steps onto
             them (evaluating the left limit just before) and onto ``t_j + k tau``.
-        max_steps: adaptive steps: bound on step attempts (static); it sizes the output.
-        history_steps: adaptive steps: accepted steps kept for delayed values (static); a
-            delayed state older than that window fails with ``RESULTS.HISTORY_OVERFLOW``.
+        max_steps: adaptive steps: bound on step attempts (static); it sizes the output,
+            which is also the delayed state's history (every accepted step is kept, so no
+            number of steps per delay is too many).
+        history_steps: ignored; accepted so that calls written for the former ring-buffer
+            history (which kept only the last ``history_steps`` steps) still run.
         dt0: adaptive steps: first step size; default from Hairer & Wanner's heuristic.
         t0: initial time (static Python float).
         max_delay: static Python float ``>= tau``; fixes the history buffer size
@@ -466,7 +465,7 @@ def solve_dde(
     past = history if callable(history) else ConstantHistory(jnp.asarray(history, dtype))
     if dt is None:
         rtol, atol = _check_adaptive_options(
-            rtol, atol, saveat, jump_times, max_steps, history_steps, dt0, t0, t1
+            rtol, atol, saveat, jump_times, max_steps, dt0, t0, t1
         )
         return _solve_adaptive(
             vector_field,
@@ -481,7 +480,6 @@ def solve_dde(
             t0=t0,
             t1=t1,
             max_steps=max_steps,
-            history_steps=history_steps,
             max_delay=max_delay,
             divergence_bound=_check_divergence_bound(divergence_bound),
         )
