@@ -279,8 +279,7 @@ def adaptive_solve(
         body,
         init,
         max_steps=max_steps,
-        buffers=lambda s: (s.steps.t_start, s.steps.h, s.steps.x0, s.steps.x1, s.steps.k1,
-                           s.steps.k2),  # fmt: skip
+        buffers=lambda s: s.steps.arrays(),
         kind="checkpointed",
     )
     result = final.result | jnp.where(

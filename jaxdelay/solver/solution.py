@@ -6,10 +6,10 @@ import enum
 from collections.abc import Callable
 
 import equinox as eqx
-from equinox.internal import buffer_at_set
 import jax
 import jax.numpy as jnp
 import numpy as np
+from equinox.internal import buffer_at_set
 
 from .rodas4 import dense_output
 
@@ -178,6 +178,10 @@ class DenseSolution(eqx.Module):
         # the past for s <= t0 (argument clamped so the unused branch stays finite)
         x_past = jnp.asarray(past(jnp.minimum(s, t0)), self.x0.dtype)
         return jnp.where(in_past, x_past, self._dense(idx, theta))
+
+    def arrays(self) -> tuple:
+        """The per-step arrays (the solver loop's write-once buffers)."""
+        return (self.t_start, self.h, self.x0, self.x1, self.k1, self.k2)
 
     def write(self, pred, t, h, x0, x1, k1, k2) -> DenseSolution:
         """Store one step at index ``num_steps`` where ``pred`` (an accepted step)."""

@@ -464,9 +464,7 @@ def solve_dde(
     )
     past = history if callable(history) else ConstantHistory(jnp.asarray(history, dtype))
     if dt is None:
-        rtol, atol = _check_adaptive_options(
-            rtol, atol, saveat, jump_times, max_steps, dt0, t0, t1
-        )
+        rtol, atol = _check_adaptive_options(rtol, atol, saveat, jump_times, max_steps, dt0, t0, t1)
         return _solve_adaptive(
             vector_field,
             past,
