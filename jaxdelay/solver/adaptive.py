@@ -118,15 +118,19 @@ def _rms_norm(v):
     return jnp.sqrt(jnp.mean(v * v))
 
 
-def _initial_step(vector_field, args, t0, x0, f0, past_x0, rtol, atol, order):
-    """Hairer-Wanner's starting step heuristic (one explicit Euler probe)."""
+def _initial_step(x0, f0, x0_second_derivative, rtol, atol, order):
+    """Hairer-Wanner's starting step heuristic (Solving ODEs I, Section II.4).
+
+    Their ``d2`` is a finite difference of ``f`` along an explicit Euler probe, an estimate of
+    ``|x''|``; here ``x''`` is exact, ``J f + f_t`` from the first step's Jacobian, so the
+    heuristic costs no evaluation of the vector field (a probe evaluation outside the loop
+    added one more trace of ``f`` to the compiled program).
+    """
     scale = atol + rtol * jnp.abs(x0)
     d0 = _rms_norm(x0 / scale)
     d1 = _rms_norm(f0 / scale)
     h0 = jnp.where((d0 < 1e-5) | (d1 < 1e-5), 1e-6, 0.01 * d0 / d1)
-    x1 = x0 + h0 * f0
-    f1 = vector_field(t0 + h0, x1, past_x0, args)
-    d2 = _rms_norm((f1 - f0) / scale) / h0
+    d2 = _rms_norm(x0_second_derivative / scale)
     big = jnp.maximum(d1, d2)
     h1 = jnp.where(big <= 1e-15, jnp.maximum(1e-6, h0 * 1e-3), (0.01 / big) ** (1.0 / (order + 1)))
     return jnp.minimum(100.0 * h0, h1)
@@ -164,20 +168,33 @@ def adaptive_solve(
         # tau == 0: the delayed state is the stage state itself (the ODE x' = f(t, x, x))
         return jnp.where(no_delay, x_stage, steps.delayed_state(s, past, t0, idx))
 
-    x_delayed0 = jnp.where(no_delay, x0, jnp.asarray(past(t0a - tau), dtype))
-    f_init = vector_field(t0a, x0, x_delayed0, args)
-    if dt0 is None:
-        h_init = _initial_step(
-            vector_field, args, t0a, x0, f_init, x_delayed0, rtol, atol, tableau.order
-        )
-    else:
-        h_init = jnp.asarray(dt0, dtype)
-    h_init = jax.lax.stop_gradient(h_init)
+    # without dt0 the first attempt takes its size from its own Jacobian (see _initial_step)
+    h_init = jnp.asarray(jnp.nan if dt0 is None else dt0, dtype)
 
     def body(state: _State) -> _State:
         t, x, steps = state.t, state.x, state.steps
+
+        # --- f, df/dx and df/dt at (t, x) ------------------------------------------------
+        step_of_t = steps.step_of(t - tau)  # the step holding the delayed time of stage 0
+
+        def f_of_state_time(z, tt):
+            # the delayed state moves with t (through the history) but not with x, except
+            # for tau == 0, where it is the state itself
+            xd = delayed(steps, tt - tau, z, step_of_t)
+            return vector_field(tt, z, jnp.where(no_delay, z, xd), args)
+
+        # one batched JVP (the vector field is traced once for all three)
+        basis = jnp.eye(n + 1, dtype=dtype)
+        f0s, tangents = jax.vmap(lambda v: jax.jvp(f_of_state_time, (x, t), (v[:n], v[n])))(basis)
+        f0, jac, f_t = f0s[0], tangents[:n].T, tangents[n]
+
         # --- step size: proposal, delay bound, next breakpoint, end ---------------------
         h = state.h
+        if dt0 is None:
+            first = jax.lax.stop_gradient(jnp.isnan(h))
+            h_first = _initial_step(x, f0, jac @ f0 + f_t, rtol, atol, tableau.order)
+            h = jnp.where(first, jax.lax.stop_gradient(h_first), h)
+        proposed = h
         h = jnp.where(no_delay, h, jnp.minimum(h, tau))
         next_bp, next_is_jump = next_breakpoint(t, t1a, tau, sources, source_is_jump)
         on_bp = jax.lax.stop_gradient(next_bp - t <= h * (1.0 + 1e-8))
@@ -191,20 +208,10 @@ def adaptive_solve(
         end_stage_time = jnp.where(on_bp & next_is_jump, t_end + ulp_below, t_end)
 
         # --- one Rodas4 step -----------------------------------------------------------
-        # the steps holding the delayed times of all stages, in one vectorised search (one
-        # search per stage, inside the stage loop, made the common case 10-25 % slower)
-        query_steps = steps.step_of(stage_times(tableau, t, h, end_stage_time) - tau)
-
-        def f_of_state_time(z, tt):
-            # the delayed state moves with t (through the history) but not with x, except
-            # for tau == 0, where it is the state itself; tt - tau is in stage 0's step
-            xd = delayed(steps, tt - tau, z, query_steps[0])
-            return vector_field(tt, z, jnp.where(no_delay, z, xd), args)
-
-        # f, df/dx and df/dt from one batched JVP (the vector field is traced once)
-        basis = jnp.eye(n + 1, dtype=dtype)
-        f0s, tangents = jax.vmap(lambda v: jax.jvp(f_of_state_time, (x, t), (v[:n], v[n])))(basis)
-        f0, jac, f_t = f0s[0], tangents[:n].T, tangents[n]
+        # the steps holding the delayed times of the later stages, in one vectorised search
+        # (one search per stage, inside the stage loop, made the common case 10-25 % slower)
+        later = steps.step_of(stage_times(tableau, t, h, end_stage_time)[1:] - tau)
+        query_steps = jnp.concatenate([step_of_t[None], later])
 
         def stage_field(i, ts, xs):
             return vector_field(ts, xs, delayed(steps, ts - tau, xs, query_steps[i]), args)
@@ -227,10 +234,10 @@ def adaptive_solve(
         # allows: after an accepted cut step keep the previous proposal, scaled down only if
         # even the short step's error asked for it (otherwise, with breakpoints a few ulps to
         # milliseconds apart, the proposal would collapse to the gaps between them)
-        cut = h < state.h
+        cut = h < proposed
         h_next = h * factor
         h_next = jnp.where(
-            accept & cut, jnp.maximum(h_next, state.h * jnp.minimum(factor, 1.0)), h_next
+            accept & cut, jnp.maximum(h_next, proposed * jnp.minimum(factor, 1.0)), h_next
         )
         h_next = jax.lax.stop_gradient(h_next)
 

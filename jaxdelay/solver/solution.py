@@ -13,9 +13,6 @@ from equinox.internal import buffer_at_set
 
 from .rodas4 import dense_output
 
-# jnp.searchsorted's algorithm for locating a step: see DenseSolution._step_of
-_SEARCH = "scan_unrolled"
-
 __all__ = [
     "RESULTS",
     "DenseSolution",
@@ -87,6 +84,28 @@ def divergence_flags(xs, bound) -> jax.Array:
     )
 
 
+def _count_at_or_below(sorted_values: jax.Array, s) -> jax.Array:
+    """Number of entries of the ascending ``sorted_values`` ``(S,)`` that are ``<= s``, for each
+    element of ``s`` (any shape): a binary search, one gather per halving, in a ``fori_loop``.
+
+    Written out instead of ``jnp.searchsorted``: with its NaN-aware total-order comparison,
+    unrolled, the adaptive solve's own part (measured with a linear vector field) took 3.5 s of
+    CPU time to compile, 2.1 s with this loop; the solve did not get slower. No NaN reaches
+    here: unused entries are ``inf`` and the query times are finite.
+    """
+    size = sorted_values.shape[0]
+    bits = size.bit_length()  # 2**(bits - 1) is the largest power of two <= size
+
+    def halve(j, count):
+        # include entries [count, count + step) when the last of them is <= s
+        candidate = count + jnp.left_shift(1, bits - 1 - j)
+        last = sorted_values[jnp.minimum(candidate, size) - 1]
+        return jnp.where((candidate <= size) & (last <= s), candidate, count)
+
+    count = jnp.zeros(jnp.shape(s), jnp.int32)
+    return jax.lax.fori_loop(0, bits, halve, count)
+
+
 class SolverFailedError(RuntimeError):
     """Raised on the host by :meth:`Solution.raise_if_failed`."""
 
@@ -128,15 +147,16 @@ class DenseSolution(eqx.Module):
             num_steps=jnp.asarray(0, jnp.int32),
         )
 
-    def _step_of(self, s) -> jax.Array:
-        """Index of the step holding ``s``: the last one starting at or before it.
+    def step_of(self, s) -> jax.Array:
+        """Index of the step holding each time in ``s`` (any shape): the last step starting at
+        or before it.
 
         A binary search of the sorted start times (unused entries are ``inf``), clamped to the
         accepted steps: inside the solver's loop the entries past ``num_steps`` may already hold
         later steps (when reverse mode recomputes a step), and the clamp makes the search find
         the same step either way.
         """
-        idx = jnp.searchsorted(self.t_start[...], s, side="right", method=_SEARCH) - 1
+        idx = _count_at_or_below(self.t_start[...], s) - 1
         return jnp.clip(idx, 0, jnp.maximum(self.num_steps - 1, 0))
 
     def _dense(self, idx, theta) -> jax.Array:
@@ -150,16 +170,11 @@ class DenseSolution(eqx.Module):
         """
         t = jnp.asarray(t, self.x0.dtype)
         flat = t.reshape(-1)
-        idx = self._step_of(flat)
+        idx = self.step_of(flat)
         # not clipped to [0, 1]: a clip's derivative is halved exactly on a step boundary, where
         # outputs at breakpoints sit (times outside the solved interval extrapolate the cubic)
         theta = ((flat - self.t_start[idx]) / self.h[idx])[:, None]
         return self._dense(idx, theta).reshape(*t.shape, self.x0.shape[-1])
-
-    def step_of(self, s) -> jax.Array:
-        """Index of the step holding each time in ``s`` (any shape), clamped to the accepted
-        steps (see :meth:`delayed_state`)."""
-        return self._step_of(s)
 
     def delayed_state(self, s, past: Callable, t0: float, idx=None) -> jax.Array:
         """The history at a scalar time ``s``: ``past(s)`` at or before ``t0`` (and before the
@@ -170,7 +185,7 @@ class DenseSolution(eqx.Module):
         primal time and differentiate in ``s`` here.
         """
         in_past = (s <= t0) | (self.num_steps == 0)
-        idx = self._step_of(s) if idx is None else idx
+        idx = self.step_of(s) if idx is None else idx
         # theta is in [0, 1] by construction and not clipped (see evaluate). Zero in the unused
         # branch, where the step may be an unwritten one (t_start = inf): no inf or NaN reaches
         # the gradient through the where below.
