@@ -20,7 +20,9 @@ with the largest XLA compiles by function name.
     python benchmarks/compile_times.py [--only NAME ...] [--out DIR]
 
 Writes ``results/compile_times.json`` and prints a table; the machine's load (``os.getloadavg``)
-is recorded beside the numbers, since on a shared 2-core machine it dominates them.
+is recorded beside the numbers, since on a shared 2-core machine it dominates them. The process's
+CPU time of each call (``cpu s``) moves much less with the load than its wall time does (XLA's
+compile is mostly one thread), so it is the column to compare between runs on a busy machine.
 """
 
 from __future__ import annotations
@@ -68,13 +70,14 @@ class CompileLog:
         import jax
 
         self.reset()
-        t = time.perf_counter()
+        t, cpu = time.perf_counter(), time.process_time()
         jax.block_until_ready(fn())
-        wall = time.perf_counter() - t
+        wall, cpu = time.perf_counter() - t, time.process_time() - cpu
         top = sorted(self.xla_by_name.items(), key=lambda kv: -kv[1])[:4]
         return {
             "call": label,
             "wall_s": wall,
+            "cpu_s": cpu,
             **{k: self.stages.get(k, 0.0) for k in EVENTS.values()},
             "n_xla_compiles": self.n_xla,
             "largest_xla": [[name, round(s, 3)] for name, s in top],
@@ -200,15 +203,16 @@ def main(argv=None):
         f"XLA_FLAGS={args.xla_flags!r}; load average before {results['load_before']}, after "
         f"{results['load_after']} ({results['cpus']} CPUs)"
     )
-    head = f"{'measurement':16s} {'call':24s} {'wall s':>8s} {'trace':>7s} {'lower':>7s} "
-    print(head + f"{'xla':>7s} {'#xla':>5s}  largest XLA compiles [s]")
+    head = f"{'measurement':16s} {'call':24s} {'wall s':>8s} {'cpu s':>7s} {'trace':>7s} "
+    print(head + f"{'lower':>7s} {'xla':>7s} {'#xla':>5s}  largest XLA compiles [s]")
     for m in results["measurements"]:
         print(f"{m['measurement']:16s} {'import jaxdelay':24s} {m['import_s']:8.2f}")
         for c in m["calls"]:
             top = ", ".join(f"{n} {s}" for n, s in c["largest_xla"][:3])
             print(
-                f"{'':16s} {c['call']:24s} {c['wall_s']:8.2f} {c['trace_s']:7.2f} "
-                f"{c['lower_s']:7.2f} {c['xla_s']:7.2f} {c['n_xla_compiles']:5d}  {top}"
+                f"{'':16s} {c['call']:24s} {c['wall_s']:8.2f} {c['cpu_s']:7.2f} "
+                f"{c['trace_s']:7.2f} {c['lower_s']:7.2f} {c['xla_s']:7.2f} "
+                f"{c['n_xla_compiles']:5d}  {top}"
             )
     return 0
 
