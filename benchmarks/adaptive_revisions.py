@@ -15,7 +15,9 @@ Problems (all at tau = 0.2 s, constant history, each timed after its compile, be
 * ``pid_grad``: ``jax.grad`` of the tracking loss w.r.t. a scale of Kp, PID loop over 5 s.
 
 For each problem: compile and run time per revision, the run-time ratio (this checkout / REV),
-accepted steps and the largest difference of the outputs. Run from the repository root:
+accepted steps, the result codes (``RESULTS``; a lane that hit ``max_steps = 16`` makes the
+output difference meaningless) and the largest difference of the outputs. Run from the repository
+root:
 
     python benchmarks/adaptive_revisions.py [--baseline REV] [--repeats N] [--only NAME ...]
 
@@ -77,7 +79,8 @@ def pd_loop():
 
 
 def problem(name: str, solve_dde):
-    """``fn() -> (output array, accepted steps)`` for one solver's ``solve_dde``, jitted."""
+    """``fn() -> (output, result, accepted steps)`` for one solver's ``solve_dde``, jitted
+    (``pid_grad``: ``((loss, (result, steps)), gradient)``)."""
     if name == "pid":
         loop, y0 = p.paper_loop()
         ts = jnp.linspace(0.0, 20.0, 201)
@@ -85,7 +88,7 @@ def problem(name: str, solve_dde):
         @jax.jit
         def run(tau):
             sol = solve_dde(loop, y0, tau, 20.0, saveat=ts, jump_times=jnp.asarray([1.0]))
-            return sol.xs, sol.num_steps
+            return sol.xs, sol.result, sol.num_steps
 
         return lambda: run(jnp.asarray(TAU))
     if name in ("pd", "pd_vmap"):
@@ -95,7 +98,7 @@ def problem(name: str, solve_dde):
         def one(tau):
             sol = solve_dde(loop, y0, tau, 6.0, saveat=ts, jump_times=jnp.asarray([0.1]),
                             max_steps=16384)  # fmt: skip
-            return sol.xs, sol.num_steps
+            return sol.xs, sol.result, sol.num_steps
 
         if name == "pd":
             run = jax.jit(one)
@@ -110,7 +113,7 @@ def problem(name: str, solve_dde):
         def loss(scale):
             scaled = eqx.tree_at(lambda lp: lp.controller.Kp, loop, scale * loop.controller.Kp)
             sol = solve_dde(scaled, y0, TAU, 5.0, saveat=ts, jump_times=jnp.asarray([1.0]))
-            return p.tracking_loss(scaled, ts, sol.xs), sol.num_steps
+            return p.tracking_loss(scaled, ts, sol.xs), (sol.result, sol.num_steps)
 
         run = jax.jit(jax.value_and_grad(loss, has_aux=True))
         return lambda: run(jnp.asarray(1.0))
@@ -135,7 +138,8 @@ def measure(name, solvers, repeats):
     for label in solvers:
         row[f"run_{label}_s"] = min(times[label])
         leaves = jax.tree_util.tree_leaves(outs[label])
-        row[f"steps_{label}"] = np.asarray(leaves[-1]).tolist()
+        row[f"result_{label}"] = np.asarray(leaves[1]).tolist()
+        row[f"steps_{label}"] = np.asarray(leaves[2]).tolist()
     row["ratio_run"] = row["run_this_s"] / row["run_baseline_s"]
     a = np.asarray(jax.tree_util.tree_leaves(outs["this"])[0])
     b = np.asarray(jax.tree_util.tree_leaves(outs["baseline"])[0])
@@ -165,13 +169,13 @@ def main(argv=None):
     (args.out / "adaptive_revisions.json").write_text(json.dumps(results, indent=2))
     print(f"baseline {args.baseline}; load average {load_before} -> {results['load_after']}")
     print(f"{'problem':9s} {'compile this/base s':>20s} {'run this/base s':>18s} {'ratio':>6s} "
-          f"{'steps this/base':>16s} {'max |diff|':>10s}")  # fmt: skip
+          f"{'steps this/base':>16s} {'max |diff|':>10s}  result this/base")  # fmt: skip
     for r in rows:
         print(
             f"{r['problem']:9s} {r['compile_this_s']:9.2f}/{r['compile_baseline_s']:<9.2f} "
             f"{r['run_this_s']:8.4f}/{r['run_baseline_s']:<8.4f} {r['ratio_run']:6.2f} "
             f"{str(r['steps_this']):>8s}/{str(r['steps_baseline']):<8s} "
-            f"{r['max_output_difference']:10.2e}"
+            f"{r['max_output_difference']:10.2e}  {r['result_this']}/{r['result_baseline']}"
         )
     return 0
 
