@@ -8,6 +8,14 @@ gives a controller-shaped gradient); terms of weight 0 are not computed.
 :meth:`~DesignProblem.metrics` reports every term of the problem (weight 0 included) as a
 :class:`~jaxdelay.design.DesignMetrics`.
 
+:meth:`~DesignProblem.loss`, :meth:`~DesignProblem.term_values` and
+:meth:`~DesignProblem.metrics` each run as one compiled program (module-level ``eqx.filter_jit``
+functions of the problem and the controller): a first call compiles one program (a user's eager
+``jax.grad(problem.loss)`` two or three: the linearised forward and its transpose), not one per
+primitive, and a new problem or controller of the same structure (another delay, other gains)
+reuses it. The checks that need values are made on the host before the compiled call (the delay
+against ``max_delay``) or after it (the warning when the linearisation's Newton did not converge).
+
 The simulation terms read :func:`jaxdelay.simulate` at fixed steps ``dt`` with ``method``
 (default ``"ros2-frozen"``: the loop's Jacobian frozen at the initial state, so a gradient costs
 a few forward runs). The linearisation terms read :func:`jaxdelay.linearize` at the loop's
@@ -18,6 +26,7 @@ gradient reaches the gains by the implicit-function theorem: under gravity y* mo
 from __future__ import annotations
 
 import dataclasses
+import warnings
 
 import equinox as eqx
 import jax.numpy as jnp
@@ -42,7 +51,13 @@ from jaxdelay.model.plant import Plant
 from jaxdelay.reference.base import AbstractReference
 from jaxdelay.solver import METHODS
 from jaxdelay.stability import spectral_abscissa
-from jaxdelay.validate import check_chebyshev_degree, check_delay, check_positive
+from jaxdelay.validate import (
+    check_chebyshev_degree,
+    check_delay,
+    check_positive,
+    concrete_value,
+    is_concrete,
+)
 
 __all__ = ["FIXED_STEP_METHODS", "DesignProblem"]
 
@@ -176,30 +191,12 @@ class DesignProblem(eqx.Module):
 
     def term_values(self, controller: AbstractController) -> tuple:
         """Each term's value (a scalar), in the order of :attr:`terms`; ``None`` for weight 0."""
-        active = [t.weight > 0 for t in self.terms]
-        sim = lin = None
-        if any(a and isinstance(t, AbstractSimulationTerm) for a, t in zip(active, self.terms)):
-            sim = self.simulate(controller)
-        if any(a and isinstance(t, AbstractLinearizationTerm) for a, t in zip(active, self.terms)):
-            lin = self.linearize(controller)
-        out = []
-        for a, t in zip(active, self.terms, strict=True):
-            if not a:
-                out.append(None)
-            elif isinstance(t, AbstractSimulationTerm):
-                out.append(t(sim))
-            elif isinstance(t, AbstractLinearizationTerm):
-                out.append(t(lin, self.tau))
-            else:
-                raise ValueError(
-                    f"{type(t).__name__} is neither a simulation nor a linearisation term"
-                )
-        return tuple(out)
+        return _term_values_jit(self._checked(), controller)
 
     def loss(self, controller: AbstractController) -> Array:
-        """``sum_k weight_k * term_k``: the differentiable design objective."""
-        values = self.term_values(controller)
-        return sum(t.weight * v for t, v in zip(self.terms, values, strict=True) if v is not None)
+        """``sum_k weight_k * term_k``: the differentiable design objective (one compiled
+        program; ``jax.grad(problem.loss)`` differentiates through it)."""
+        return _loss_jit(self._checked(), controller)
 
     def __call__(self, controller: AbstractController) -> Array:
         return self.loss(controller)
@@ -207,36 +204,42 @@ class DesignProblem(eqx.Module):
     def metrics(
         self, controller: AbstractController, dt: float | None = None, trajectory: bool = False
     ) -> DesignMetrics:
-        """Every metric of ``controller`` (traceable; vmap over controllers or delays).
+        """Every metric of ``controller`` (one compiled program; traceable: vmap over
+        controllers or delays).
 
         The simulation terms of the problem per joint (any weight), ``failed``, the abscissa at
         Chebyshev degree :attr:`N` and, with a :class:`~jaxdelay.design.Theorem1Margin` term,
         Theorem 1 on the linearised loop; see :class:`~jaxdelay.design.DesignMetrics`. The exact
-        FTS growth is not included (it costs a matrix exponential per time): :meth:`fts`.
+        FTS growth is not included (it costs a matrix exponential per time): :meth:`fts`. A
+        :class:`UserWarning` names the residual when the equilibrium's Newton did not converge
+        (when the result is concrete, i.e. not under ``jit``/``vmap``).
         """
-        sim = self.simulate(controller, dt)
-        per_joint = {}
-        for name, kind in (("tracking", Tracking), ("effort", Effort), ("voltage", VoltageExcess)):
-            term = _first(self.terms, kind)
-            per_joint[name] = None if term is None else term.per_joint(sim)
-        checked = sim.q if per_joint["tracking"] is None else per_joint["tracking"]
-        finite = jnp.all(jnp.isfinite(checked))
-        lin = self.linearize(controller)
-        sigma = spectral_abscissa(lin.A0, lin.A1, self.tau, N=self.N)
-        th = _first(self.terms, Theorem1Margin)
-        th = None if th is None else th.result(lin, self.tau)
-        return DesignMetrics(
-            failed=(sim.result != 0) | ~finite,
-            abscissa=sigma,
-            stable=sigma < 0,
-            **per_joint,
-            theorem1_lambda_max=None if th is None else th.lambda_max,
-            theorem1_margin=None if th is None else th.margin,
-            theorem1_horizon=None if th is None else th.horizon,
-            ts=sim.ts if trajectory else None,
-            q=sim.q if trajectory else None,
-            q_ref=sim.q_ref if trajectory else None,
-        )
+        if dt is not None:
+            dt = float(check_positive("dt", dt, shape=()))
+        metrics, converged, residual = _metrics_jit(self._checked(), controller, dt, trajectory)
+        if is_concrete(converged) and not bool(converged):
+            warnings.warn(
+                "DesignProblem.metrics: the loop's equilibrium (reference held at q_r(0)) was not "
+                f"found, Newton's residual ||F|| = {float(residual):.3g}; the abscissa and "
+                "Theorem 1 are of the loop linearised off-equilibrium",
+                UserWarning,
+                stacklevel=2,
+            )
+        return metrics
+
+    def _checked(self) -> DesignProblem:
+        """``self`` after the host-side check of a concrete delay (inside the compiled call the
+        delay is traced and :func:`jaxdelay.solve_dde` can no longer check it)."""
+        tau = concrete_value(self.tau)
+        if tau is not None:
+            check_delay("tau", tau)
+            if float(tau) > self.max_delay:
+                raise ValueError(
+                    f"tau = {float(tau)} exceeds the problem's max_delay = {self.max_delay} (the "
+                    "history buffer's bound): build the problem with a larger max_delay, or use "
+                    "problem.with_max_delay(...)"
+                )
+        return self
 
     def fts(self, controller: AbstractController):
         """Exact FTS (:func:`jaxdelay.stability.fts`) of the linearised loop with the settings of
@@ -245,3 +248,67 @@ class DesignProblem(eqx.Module):
         if term is None:
             raise ValueError("the problem has no FTSMargin term; add one (weight 0 to only report)")
         return term.result(self.linearize(controller), self.tau)
+
+
+# The compiled entry points: module-level functions of (problem, controller), so that
+# ``eqx.filter_jit`` caches one program per structure (arrays traced, static fields hashed).
+
+
+def _term_values(problem: DesignProblem, controller: AbstractController) -> tuple:
+    active = [t.weight > 0 for t in problem.terms]
+    sim = lin = None
+    if any(a and isinstance(t, AbstractSimulationTerm) for a, t in zip(active, problem.terms)):
+        sim = problem.simulate(controller)
+    if any(a and isinstance(t, AbstractLinearizationTerm) for a, t in zip(active, problem.terms)):
+        lin = linearize(problem.loop(controller), warn=False)
+    out = []
+    for a, t in zip(active, problem.terms, strict=True):
+        if not a:
+            out.append(None)
+        elif isinstance(t, AbstractSimulationTerm):
+            out.append(t(sim))
+        elif isinstance(t, AbstractLinearizationTerm):
+            out.append(t(lin, problem.tau))
+        else:
+            raise ValueError(f"{type(t).__name__} is neither a simulation nor a linearisation term")
+    return tuple(out)
+
+
+@eqx.filter_jit
+def _term_values_jit(problem: DesignProblem, controller: AbstractController) -> tuple:
+    return _term_values(problem, controller)
+
+
+@eqx.filter_jit
+def _loss_jit(problem: DesignProblem, controller: AbstractController) -> Array:
+    values = _term_values(problem, controller)
+    return sum(t.weight * v for t, v in zip(problem.terms, values, strict=True) if v is not None)
+
+
+@eqx.filter_jit
+def _metrics_jit(problem: DesignProblem, controller, dt, trajectory):
+    """``(DesignMetrics, Newton converged, Newton residual norm)``."""
+    sim = problem.simulate(controller, dt)
+    per_joint = {}
+    for name, kind in (("tracking", Tracking), ("effort", Effort), ("voltage", VoltageExcess)):
+        term = _first(problem.terms, kind)
+        per_joint[name] = None if term is None else term.per_joint(sim)
+    checked = sim.q if per_joint["tracking"] is None else per_joint["tracking"]
+    finite = jnp.all(jnp.isfinite(checked))
+    lin = linearize(problem.loop(controller), warn=False)
+    sigma = spectral_abscissa(lin.A0, lin.A1, problem.tau, N=problem.N)
+    th = _first(problem.terms, Theorem1Margin)
+    th = None if th is None else th.result(lin, problem.tau)
+    metrics = DesignMetrics(
+        failed=(sim.result != 0) | ~finite,
+        abscissa=sigma,
+        stable=sigma < 0,
+        **per_joint,
+        theorem1_lambda_max=None if th is None else th.lambda_max,
+        theorem1_margin=None if th is None else th.margin,
+        theorem1_horizon=None if th is None else th.horizon,
+        ts=sim.ts if trajectory else None,
+        q=sim.q if trajectory else None,
+        q_ref=sim.q_ref if trajectory else None,
+    )
+    return metrics, lin.converged, jnp.linalg.norm(lin.residual)
