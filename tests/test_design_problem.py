@@ -216,3 +216,51 @@ def test_bad_problem_input_names_the_parameter(slide, kwargs, match):
     problem = jdd.DesignProblem(slide, REF, 0.05, 1.0, 4e-3, (jdd.Tracking(0.01),))
     with pytest.raises(ValueError, match="controller must be"):
         jdd.learn(problem, {"Kp": 1.0, "Kv": 1.0}, progress=False)
+
+
+class _CountingTracking(jdd.Tracking):
+    """Tracking that counts how often it is traced (a Python side effect runs only then)."""
+
+    def per_joint(self, sim):
+        _TRACES.append(1)
+        return super().per_joint(sim)
+
+
+_TRACES = []
+
+
+def test_loss_grad_and_metrics_compile_once_per_structure(slide):
+    # each entry point is one jitted program of (problem, controller): new gains, a new delay
+    # (a leaf) and a new problem object of the same structure reuse it; the values stay those
+    # of a direct evaluation (here: the eager term, outside any jit)
+    problem = jdd.DesignProblem(
+        slide, REF, 0.05, 0.5, 5e-3, (_CountingTracking(0.01),), x0=jnp.zeros(2), max_delay=0.1
+    )
+    first = problem.loss(DelayedPD([2.0], [0.01]))
+    jax.grad(problem.loss)(DelayedPD([2.0], [0.01]))
+    problem.metrics(DelayedPD([2.0], [0.01]))
+    traced = len(_TRACES)
+    other = DelayedPD([3.0], [0.02])
+    again = problem.with_delay(0.08)
+    loss = again.loss(other)
+    grad = jax.grad(again.loss)(other)
+    metrics = again.metrics(other)
+    rebuilt = jdd.DesignProblem(
+        slide, REF, 0.05, 0.5, 5e-3, (_CountingTracking(0.01),), x0=jnp.zeros(2), max_delay=0.1
+    )
+    np.testing.assert_array_equal(rebuilt.loss(DelayedPD([2.0], [0.01])), first)
+    assert len(_TRACES) == traced
+    direct = jnp.mean(jdd.tracking_error(again.simulate(other), 0.01))
+    np.testing.assert_allclose(loss, direct, rtol=1e-12)
+    np.testing.assert_allclose(metrics.tracking, direct, rtol=1e-12)
+    assert np.isfinite(grad.Kp).all() and float(grad.Kp[0]) != 0.0
+
+
+def test_a_delay_beyond_max_delay_is_refused_before_the_compiled_call(slide):
+    problem = jdd.DesignProblem(slide, REF, 0.05, 0.5, 5e-3, (jdd.Tracking(0.01),), max_delay=0.1)
+    pd = DelayedPD([2.0], [0.01])
+    for call in (problem.with_delay(0.2).loss, problem.with_delay(0.2).metrics):
+        with pytest.raises(ValueError, match=r"tau = 0.2 exceeds the problem's max_delay = 0.1"):
+            call(pd)
+    with pytest.raises(ValueError, match="tau must be >= 0"):
+        problem.with_delay(-0.01).loss(pd)

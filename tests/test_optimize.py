@@ -1,5 +1,7 @@
 """The optax loop: convergence to a known minimum, exact resume, NaN guard, bad input."""
 
+import equinox as eqx
+import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
@@ -50,3 +52,50 @@ def test_bad_input():
         minimize(_loss, {"kp": jnp.asarray([-1.0, 1.0]), "kv": 1.0}, progress=False)
     with pytest.raises(ValueError, match="max_steps must be >= 1"):
         minimize(_loss, P0, max_steps=0)
+
+
+class _Shifted(eqx.Module):
+    """A loss with its minimum at ``target`` (a leaf): its trace count is kept in ``TRACES``."""
+
+    target: jax.Array
+
+    def __call__(self, p):
+        TRACES.append(1)
+        return jnp.sum((jnp.log(p["x"]) - jnp.log(self.target)) ** 2)
+
+
+TRACES = []
+
+
+def test_a_second_run_of_a_module_loss_reuses_the_compiled_step():
+    kw = dict(learning_rate=0.05, max_steps=1000, patience=50, rtol=1e-6, progress=False)
+    first = minimize(_Shifted(jnp.asarray([2.0, 0.5])), {"x": jnp.ones(2)}, **kw)
+    traced = len(TRACES)
+    second = minimize(_Shifted(jnp.asarray([3.0, 0.25])), {"x": jnp.ones(2)}, **kw)
+    assert len(TRACES) == traced  # the new target is an argument of the same program
+    np.testing.assert_allclose(first.params["x"], [2.0, 0.5], rtol=1e-2)
+    np.testing.assert_allclose(second.params["x"], [3.0, 0.25], rtol=1e-2)
+
+
+def test_b1_is_adams_first_moment_decay():
+    # two steps of adam written out (clipping to global norm 1, bias correction) with b1 = 0.5
+    b1, b2, lr, eps = 0.5, 0.999, 0.1, 1e-8
+    tree_map = jax.tree_util.tree_map
+
+    def log_loss(q):
+        return _loss(tree_map(jnp.exp, q))
+
+    lp = tree_map(jnp.log, P0)
+    m = v = tree_map(jnp.zeros_like, lp)
+    for t in (1, 2):
+        g = jax.grad(log_loss)(lp)
+        clip = jnp.minimum(1.0, 1.0 / jnp.sqrt(sum(jnp.sum(x**2) for x in g.values())))
+        m = {k: b1 * m[k] + (1 - b1) * clip * g[k] for k in lp}
+        v = {k: b2 * v[k] + (1 - b2) * (clip * g[k]) ** 2 for k in lp}
+        lp = {
+            k: lp[k] - lr * (m[k] / (1 - b1**t)) / (jnp.sqrt(v[k] / (1 - b2**t)) + eps) for k in lp
+        }
+    res = minimize(_loss, P0, learning_rate=lr, b1=b1, max_steps=3, progress=False)
+    np.testing.assert_allclose(res.losses[2], log_loss(lp), rtol=1e-12)
+    with pytest.raises(ValueError, match=r"b1 must be in \[0, 1\)"):
+        minimize(_loss, P0, b1=1.0, progress=False)

@@ -6,6 +6,10 @@ parametrisation (:mod:`jaxdelay.design.parametrization`) with :func:`jaxdelay.op
 checkpoints); :func:`learn_scan` takes a fixed number of steps in one ``lax.scan``
 (:func:`jaxdelay.optimize.minimize_scan`), so ``jax.vmap`` runs one optimisation per delay.
 Both return the learned controller itself as ``result.params``.
+
+The loss handed to the optimiser is an equinox Module (problem, start controller,
+parametrisation), so the compiled step of :func:`minimize` is reused by a second :func:`learn` of
+the same structure: another delay, other start gains, a resumed run.
 """
 
 from __future__ import annotations
@@ -36,8 +40,16 @@ def _check(problem, controller, parametrization):
     return parametrization.check(controller)
 
 
-def _loss(problem, controller, parametrization):
-    return lambda v: problem.loss(parametrization.from_variables(controller, v))
+class _VariablesLoss(eqx.Module):
+    """``problem.loss`` as a function of the design variables (a pytree: its arrays are traced,
+    so the optimiser's jitted step does not recompile for new values)."""
+
+    problem: DesignProblem
+    controller: AbstractController
+    parametrization: AbstractParametrization
+
+    def __call__(self, variables):
+        return self.problem.loss(self.parametrization.from_variables(self.controller, variables))
 
 
 def learn(
@@ -52,14 +64,15 @@ def learn(
         problem: the design problem.  controller: the start (its other leaves stay fixed).
         parametrization: default :class:`DerivativeTime` (``Kp`` and ``Td = Kv / Kp``).
         **minimize_kwargs: passed to :func:`jaxdelay.optimize.minimize` (``learning_rate``,
-            ``max_steps``, ``patience``, ``rtol``, ``clip_norm``, ``checkpoint``, ``progress``...).
+            ``b1``, ``max_steps``, ``patience``, ``rtol``, ``clip_norm``, ``checkpoint``,
+            ``progress``...).
 
     Returns:
         An :class:`~jaxdelay.optimize.OptimizeResult` whose ``params`` is the learned controller.
     """
     parametrization = DerivativeTime() if parametrization is None else parametrization
     start = _check(problem, controller, parametrization)
-    res = minimize(_loss(problem, controller, parametrization), start, **minimize_kwargs)
+    res = minimize(_VariablesLoss(problem, controller, parametrization), start, **minimize_kwargs)
     learned = parametrization.from_variables(controller, res.params)
     return eqx.tree_at(lambda r: r.params, res, learned)
 
@@ -71,6 +84,7 @@ def learn_scan(
     *,
     steps: int,
     learning_rate: float = 0.3,
+    b1: float = 0.9,
     clip_norm: float = 1.0,
 ) -> ScanResult:
     """``steps`` adam steps in one ``lax.scan`` (traceable, vmappable over ``problem.tau``);
@@ -78,10 +92,11 @@ def learn_scan(
     parametrization = DerivativeTime() if parametrization is None else parametrization
     start = parametrization.to_variables(controller)
     res = minimize_scan(
-        _loss(problem, controller, parametrization),
+        _VariablesLoss(problem, controller, parametrization),
         start,
         steps=steps,
         learning_rate=learning_rate,
+        b1=b1,
         clip_norm=clip_norm,
     )
     return eqx.tree_at(

@@ -5,6 +5,10 @@ The loop minimises ``loss(params)`` over a pytree of positive parameters (gains)
 ``log(params)`` so that every iterate stays positive. One jit-compiled step computes the loss and
 its gradient, clips the gradient norm, skips the update when the loss or gradient is not finite
 (the NaN guard) and applies the optax update. Everything is deterministic: no randomness is used.
+The step is a module-level ``eqx.filter_jit`` function of the optimiser, the loss and the state:
+the default optimiser is built once per setting, so a second :func:`minimize` of a loss that is
+an equinox Module of the same structure (e.g. :func:`jaxdelay.design.learn` at another delay or
+from other gains) reuses the compiled step; a plain Python closure as the loss compiles anew.
 
 Checkpoints (``checkpoint`` path) hold everything the loop carries: the parameters, the optimiser
 state, the best parameters and loss, the step count, the loss history, the early-stopping counter,
@@ -18,6 +22,7 @@ steps goes on when given a larger ``max_steps``).
 
 from __future__ import annotations
 
+import functools
 import json
 import os
 import sys
@@ -76,6 +81,7 @@ def minimize(
     *,
     optimizer: optax.GradientTransformation | None = None,
     learning_rate: float = 0.05,
+    b1: float = 0.9,
     max_steps: int = 200,
     clip_norm: float = 1.0,
     patience: int = 20,
@@ -89,8 +95,13 @@ def minimize(
     Args:
         loss: differentiable scalar function of the params pytree.
         params: pytree of positive arrays (initial gains).
-        optimizer: an optax transformation; default ``adam(learning_rate)``. Gradients are taken
-            with respect to ``log(params)`` and clipped to global norm ``clip_norm`` first.
+        optimizer: an optax transformation; default ``adam(learning_rate, b1=b1)``. Gradients
+            are taken with respect to ``log(params)`` and clipped to global norm ``clip_norm``
+            first.
+        b1: the default adam's first-moment decay (its momentum), in [0, 1); optax's default
+            0.9. Less momentum overshoots less where the loss is a narrow valley: on the paper
+            robot b1 = 0.5 converges from eq. (19) in about half the steps of 0.9
+            (``benchmarks/README.md``, "Gain design").
         max_steps: step budget (including steps of a resumed run).
         patience, rtol: stop when the best loss has not improved by a relative ``rtol`` for
             ``patience`` steps.
@@ -102,7 +113,7 @@ def minimize(
     check_int("patience", patience, 1)
     check_static_float("clip_norm", clip_norm, positive=True)
     _check_positive_tree(params)
-    opt = _chain(optimizer, learning_rate, clip_norm)
+    opt = _chain(optimizer, learning_rate, b1, clip_norm)
     log_params = jax.tree_util.tree_map(lambda p: jnp.log(jnp.asarray(p, float)), params)
     opt_state = opt.init(log_params)
     step0, losses, best, best_loss, skipped = 0, [], log_params, np.inf, 0
@@ -117,11 +128,6 @@ def minimize(
     if stopped in ("converged", "non_finite"):
         return _result(best, losses, best_loss, stopped, skipped, seconds0)
 
-    def log_loss(lp):
-        return loss(jax.tree_util.tree_map(jnp.exp, lp))
-
-    step = eqx.filter_jit(lambda lp, state: _guarded_step(opt, log_loss, lp, state))
-
     stopped, t_start = "max_steps", time.perf_counter()
 
     def save(step, stopped=None, seconds=None):
@@ -131,7 +137,7 @@ def minimize(
         _save(checkpoint, log_params, opt_state, best, state)
 
     for k in range(step0, max_steps):
-        new_lp, new_state, value, finite = step(log_params, opt_state)
+        new_lp, new_state, value, finite = _step(opt, loss, log_params, opt_state)
         value, finite = float(value), bool(finite)
         losses.append(value)
         if not finite:
@@ -180,12 +186,37 @@ def _result(best, losses, best_loss, stopped, skipped, seconds) -> OptimizeResul
     )
 
 
-def _chain(optimizer, learning_rate, clip_norm):
+def _chain(optimizer, learning_rate, b1, clip_norm):
     """Gradient clipping to global norm ``clip_norm``, then ``optimizer`` (default adam)."""
-    return optax.chain(
-        optax.clip_by_global_norm(clip_norm),
-        optimizer if optimizer is not None else optax.adam(learning_rate),
-    )
+    if optimizer is None:
+        return _default_chain(float(learning_rate), check_b1(b1), float(clip_norm))
+    return optax.chain(optax.clip_by_global_norm(clip_norm), optimizer)
+
+
+def check_b1(b1) -> float:
+    """adam's first-moment decay: a number in [0, 1)."""
+    b1 = check_static_float("b1", b1)
+    if not 0.0 <= b1 < 1.0:
+        raise ValueError(f"b1 must be in [0, 1) (adam's first-moment decay); got {b1}")
+    return b1
+
+
+@functools.lru_cache(maxsize=32)
+def _default_chain(learning_rate: float, b1: float, clip_norm: float):
+    # one object per setting: the jitted step hashes the optimiser's functions, so a new
+    # optax.adam(...) on every call would compile the step anew
+    return optax.chain(optax.clip_by_global_norm(clip_norm), optax.adam(learning_rate, b1=b1))
+
+
+def _log_loss(loss):
+    return lambda lp: loss(jax.tree_util.tree_map(jnp.exp, lp))
+
+
+@eqx.filter_jit
+def _step(opt, loss, lp, state):
+    """:func:`_guarded_step` on ``loss`` of ``exp(lp)``, compiled once per (optimiser, loss
+    structure); a loss that is an equinox Module is traced with its arrays as arguments."""
+    return _guarded_step(opt, _log_loss(loss), lp, state)
 
 
 def _guarded_step(opt, log_loss, lp, state):
@@ -288,6 +319,7 @@ def minimize_scan(
     *,
     steps: int,
     learning_rate: float = 0.05,
+    b1: float = 0.9,
     clip_norm: float = 1.0,
     optimizer: optax.GradientTransformation | None = None,
 ) -> ScanResult:
@@ -299,11 +331,9 @@ def minimize_scan(
     """
     steps = check_int("steps", steps, 1)
     check_static_float("clip_norm", clip_norm, positive=True)
-    opt = _chain(optimizer, learning_rate, clip_norm)
+    opt = _chain(optimizer, learning_rate, b1, clip_norm)
     lp0 = jax.tree_util.tree_map(lambda p: jnp.log(jnp.asarray(p, float)), params)
-
-    def log_loss(lp):
-        return loss(jax.tree_util.tree_map(jnp.exp, lp))
+    log_loss = _log_loss(loss)
 
     def body(carry, _):
         lp, state, best_lp, best, skipped = carry
