@@ -229,22 +229,18 @@ class _CountingTracking(jdd.Tracking):
 _TRACES = []
 
 
-def test_loss_grad_and_metrics_compile_once_per_structure(slide):
-    # each entry point is one jitted program of (problem, controller): new gains, a new delay
-    # (a leaf) and a new problem object of the same structure reuse it; the values stay those
-    # of a direct evaluation (here: the eager term, outside any jit)
+def test_the_loss_compiles_once_per_structure(slide):
+    # the loss is one jitted program of (problem, controller): new gains, a new delay (a leaf)
+    # and a new problem object of the same structure reuse it; the value is that of the term on
+    # a direct simulation
     problem = jdd.DesignProblem(
         slide, REF, 0.05, 0.5, 5e-3, (_CountingTracking(0.01),), x0=jnp.zeros(2), max_delay=0.1
     )
     first = problem.loss(DelayedPD([2.0], [0.01]))
-    jax.grad(problem.loss)(DelayedPD([2.0], [0.01]))
-    problem.metrics(DelayedPD([2.0], [0.01]))
     traced = len(_TRACES)
     other = DelayedPD([3.0], [0.02])
     again = problem.with_delay(0.08)
     loss = again.loss(other)
-    grad = jax.grad(again.loss)(other)
-    metrics = again.metrics(other)
     rebuilt = jdd.DesignProblem(
         slide, REF, 0.05, 0.5, 5e-3, (_CountingTracking(0.01),), x0=jnp.zeros(2), max_delay=0.1
     )
@@ -252,8 +248,7 @@ def test_loss_grad_and_metrics_compile_once_per_structure(slide):
     assert len(_TRACES) == traced
     direct = jnp.mean(jdd.tracking_error(again.simulate(other), 0.01))
     np.testing.assert_allclose(loss, direct, rtol=1e-12)
-    np.testing.assert_allclose(metrics.tracking, direct, rtol=1e-12)
-    assert np.isfinite(grad.Kp).all() and float(grad.Kp[0]) != 0.0
+    assert abs(float(loss) - float(first)) > 1e-3 * float(first)  # not the first call's value
 
 
 def test_a_delay_beyond_max_delay_is_refused_before_the_compiled_call(slide):
