@@ -10,16 +10,25 @@ tau = 0.2 s, 2 s at dt = 4 ms ("ros2-frozen"), loss = mean normalised ISE (the s
   Richardson-extrapolated central difference (h and h/2);
 * sweep: ``delay_sweep`` over T delays in one vmapped call against a Python loop over the same
   delays of one jitted single-delay evaluation (both after compile; same metrics);
-* optimisation: ``learn_pd_gains`` from the eq. (19) gains (adam, lr 0.3, patience 15, rtol 1e-3)
-  until it stops, wall time with and without the first (compiling) step.
+* optimisation: ``learn_pd_gains`` from the eq. (19) gains (adam, lr 0.3, rtol 1e-3) until it
+  stops, with adam's momentum b1 = 0.5 and patience 10, and with optax's b1 = 0.9 and patience 15
+  (the settings of ``compare.toml``), each in a fresh process (as a user runs it; the two
+  alternate, ``--repeats`` times): wall time including compile, the compile (tracing + lowering
+  + XLA, from ``jax.monitoring``), steps, seconds per step, the learned loss at dt = 4 ms and
+  re-evaluated at dt = 1 ms.
 
-    python benchmarks/design.py [--quick] [--out DIR]
+    python benchmarks/design.py [--quick] [--only-optimisation] [--repeats N] [--out DIR]
 """
 
 from __future__ import annotations
 
 import argparse
+import json
+import os
+import subprocess
+import sys
 import time
+from collections import defaultdict
 
 import _common as c
 import jax
@@ -115,22 +124,64 @@ def sweep_throughput(design, gains, num):
     }
 
 
-def optimisation(plant, q0, design):
+COMPILE_EVENTS = (
+    "/jax/core/compile/jaxpr_trace_duration",
+    "/jax/core/compile/jaxpr_to_mlir_module_duration",
+    "/jax/core/compile/backend_compile_duration",
+)
+_compile_seconds = defaultdict(float)
+
+
+def _on_event(event, duration, **kwargs):
+    if event in COMPILE_EVENTS:
+        _compile_seconds["total"] += duration
+
+
+jax.monitoring.register_event_duration_secs_listener(_on_event)
+
+#: the optimiser settings compared: (label, b1, patience); lr 0.3 and rtol 1e-3 for both
+OPTIMISERS = (("b1 = 0.5, patience 10", 0.5, 10), ("b1 = 0.9, patience 15", 0.9, 15))
+
+
+def optimisation(plant, q0, design, b1, patience):
     formula = formula_gains(plant, q0, 100.0)
+    unit = np.asarray(plant.motors.back_emf_gain())
     init = {"Kp": formula["Kp"], "Kv": 1e-3 * plant.motors.back_emf_gain()}
+    compile0 = _compile_seconds["total"]
     t0 = time.perf_counter()
-    res = learn_pd_gains(design, init, learning_rate=0.3, max_steps=200, patience=15, rtol=1e-3)
+    res = learn_pd_gains(
+        design, init, learning_rate=0.3, b1=b1, max_steps=200, patience=patience, rtol=1e-3
+    )
     total = time.perf_counter() - t0
+    compile_s = _compile_seconds["total"] - compile0
+    fine = pd_design(
+        plant, design.reference, 0.2, design.t1, 0.001, AMPLITUDE, max_delay=design.max_delay
+    )
     return {
+        "b1": b1,
+        "patience": patience,
         "steps": res.steps,
         "stopped": res.stopped,
         "initial_loss": float(res.losses[0]),
         "best_loss": res.best_loss,
+        "best_loss_at_1ms": float(fine.loss(res.params)),
         "wall_s": total,
-        "Kp_over_NvCE": (
-            np.asarray(res.params["Kp"]) / np.asarray(plant.motors.back_emf_gain())
-        ).tolist(),
+        "compile_s": compile_s,
+        "seconds_per_step": (total - compile_s) / res.steps,
+        "Kp_over_NvCE": (np.asarray(res.params["Kp"]) / unit).tolist(),
+        "Kv_over_NvCE": (np.asarray(res.params["Kv"]) / unit).tolist(),
     }
+
+
+def _fresh_process(b1, patience) -> dict:
+    """:func:`optimisation` in a new Python process (its compile is not shared with any other)."""
+    env = {**os.environ, "JAX_ENABLE_COMPILATION_CACHE": "false"}
+    cmd = [sys.executable, __file__, "--one", str(b1), str(patience)]
+    r = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=900)
+    lines = [x for x in r.stdout.splitlines() if x.startswith("RESULT=")]
+    if r.returncode != 0 or not lines:
+        raise RuntimeError(f"optimisation b1={b1} failed:\n{r.stderr[-3000:]}")
+    return json.loads(lines[-1][len("RESULT=") :])
 
 
 def main(argv=None):
@@ -139,12 +190,27 @@ def main(argv=None):
         "--quick", action="store_true", help="0.5 s horizon, 64 delays, no optimisation"
     )
     ap.add_argument("--out", default=None)
+    ap.add_argument("--only-optimisation", action="store_true", help="skip gradient and sweeps")
+    ap.add_argument("--repeats", type=int, default=1, help="fresh processes per optimiser")
+    ap.add_argument("--one", nargs=2, type=float, help=argparse.SUPPRESS)  # child: b1 patience
     args = ap.parse_args(argv)
     t1 = 0.5 if args.quick else 2.0
+    if args.one:
+        plant, q0, design, _ = problem(t1=t1)
+        r = optimisation(plant, q0, design, args.one[0], int(args.one[1]))
+        print("RESULT=" + json.dumps(r), flush=True)
+        return
+    opt = []
+    for _ in range(0 if args.quick else args.repeats):
+        for label, b1, patience in OPTIMISERS:
+            load = os.getloadavg()  # before the run: the run itself adds to it
+            opt.append({"optimiser": label, **_fresh_process(b1, patience), "load": load})
     plant, q0, design, gains = problem(t1=t1)
-    grad = gradient_vs_fd(design, gains)
-    sweeps = [sweep_throughput(design, gains, n) for n in ((64,) if args.quick else (64, 256))]
-    opt = None if args.quick else optimisation(plant, q0, design)
+    if args.only_optimisation:
+        grad, sweeps = None, []
+    else:
+        grad = gradient_vs_fd(design, gains)
+        sweeps = [sweep_throughput(design, gains, n) for n in ((64,) if args.quick else (64, 256))]
     path = c.write_json(
         "design",
         {
@@ -152,9 +218,41 @@ def main(argv=None):
             "gradient": grad,
             "sweep": sweeps,
             "optimisation": opt,
+            "load_average": os.getloadavg(),
         },
         args.out,
     )
+    if opt:
+        c.print_table(
+            [
+                "adam",
+                "steps",
+                "loss (4 ms) -> learned",
+                "learned at 1 ms",
+                "wall [s] incl. compile",
+                "compile [s]",
+                "s/step",
+                "load",
+            ],
+            [
+                [
+                    o["optimiser"],
+                    o["steps"],
+                    f"{o['initial_loss']:.3g} -> {o['best_loss']:.5g}",
+                    f"{o['best_loss_at_1ms']:.5g}",
+                    o["wall_s"],
+                    o["compile_s"],
+                    o["seconds_per_step"],
+                    f"{o['load'][0]:.1f}",
+                ]
+                for o in opt
+            ],
+            "optimisation at tau = 0.2 s from eq. (19), each in a fresh process (load average "
+            f"{opt[0]['load'][0]:.1f} to {opt[-1]['load'][0]:.1f})",
+        )
+    if grad is None:
+        print(f"\nwrote {path}")
+        return
     c.print_table(
         [
             "forward [s]",
@@ -202,19 +300,6 @@ def main(argv=None):
         ],
         "delay sweep: one vmapped call vs a loop of jitted single-delay calls",
     )
-    if opt:
-        c.print_table(
-            ["steps", "stopped", "loss", "wall [s] (incl. compile)"],
-            [
-                [
-                    opt["steps"],
-                    opt["stopped"],
-                    f"{opt['initial_loss']:.3g} -> {opt['best_loss']:.3g}",
-                    opt["wall_s"],
-                ]
-            ],
-            "optimisation at tau = 0.2 s",
-        )
     print(f"\nwrote {path}")
 
 
