@@ -173,9 +173,12 @@ def optimisation(plant, q0, design, b1, patience):
     }
 
 
-def _fresh_process(b1, patience) -> dict:
-    """:func:`optimisation` in a new Python process (its compile is not shared with any other)."""
+def _fresh_process(b1, patience, cache_dir=None) -> dict:
+    """:func:`optimisation` in a new Python process: no compile is shared with any other, unless
+    ``cache_dir`` names a JAX persistent compilation cache."""
     env = {**os.environ, "JAX_ENABLE_COMPILATION_CACHE": "false"}
+    if cache_dir:
+        env.update(JAX_ENABLE_COMPILATION_CACHE="true", JAX_COMPILATION_CACHE_DIR=str(cache_dir))
     cmd = [sys.executable, __file__, "--one", str(b1), str(patience)]
     r = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=900)
     lines = [x for x in r.stdout.splitlines() if x.startswith("RESULT=")]
@@ -192,6 +195,11 @@ def main(argv=None):
     ap.add_argument("--out", default=None)
     ap.add_argument("--only-optimisation", action="store_true", help="skip gradient and sweeps")
     ap.add_argument("--repeats", type=int, default=1, help="fresh processes per optimiser")
+    ap.add_argument(
+        "--compilation-cache",
+        metavar="DIR",
+        help="run with JAX's persistent compilation cache in DIR (a second run reads it)",
+    )
     ap.add_argument("--one", nargs=2, type=float, help=argparse.SUPPRESS)  # child: b1 patience
     args = ap.parse_args(argv)
     t1 = 0.5 if args.quick else 2.0
@@ -202,9 +210,11 @@ def main(argv=None):
         return
     opt = []
     for _ in range(0 if args.quick else args.repeats):
-        for label, b1, patience in OPTIMISERS:
+        # with a compilation cache only the first optimiser: its second run reads the cache
+        for label, b1, patience in OPTIMISERS[: 1 if args.compilation_cache else None]:
             load = os.getloadavg()  # before the run: the run itself adds to it
-            opt.append({"optimiser": label, **_fresh_process(b1, patience), "load": load})
+            run = _fresh_process(b1, patience, args.compilation_cache)
+            opt.append({"optimiser": label, **run, "load": load})
     plant, q0, design, gains = problem(t1=t1)
     if args.only_optimisation:
         grad, sweeps = None, []

@@ -185,6 +185,10 @@ class OptimizeConfig:
     learning_rate: float = _key(
         _default_of(learn_scan, "learning_rate"), "adam learning rate (log-gains)", positive=True
     )
+    b1: float = _key(
+        _default_of(minimize, "b1"), "adam momentum (first-moment decay; 0.5 halves the steps)",
+        lo=0.0,
+    )
     patience: int = _key(15, "early stop after this many steps without progress", lo=1)
     rtol: float = _key(1e-3, "relative improvement that counts as progress", lo=0.0)
     clip_norm: float = _key(

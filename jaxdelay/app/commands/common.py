@@ -116,6 +116,7 @@ def learn_stage(run: RunDir, problem: Problem, design: DesignProblem, formula: D
             problem.start_gains(formula),
             parametrization_from_name(o.parametrization),
             learning_rate=o.learning_rate,
+            b1=o.b1,
             max_steps=o.steps,
             patience=o.patience,
             rtol=o.rtol,
