@@ -2,10 +2,13 @@
 
 * ``tau = 0``: ``G(t) = e^{2 a t}`` (scalar) and ``||R^{1/2} expm(A t) R^{-1/2}||_2^2`` (scipy).
 * scalar DDE ``x' = a x + b x(t - tau)``: the M2 Gramian of the map ``phi -> x(t)`` from the
-  method-of-steps fundamental solution ``X`` (closed form on ``[0, 3 tau]``),
+  closed-form fundamental solution ``X`` (on ``[0, 3 tau]``, integrated by scipy ``quad``),
   ``G(t) = X(t)^2 + tau b^2 int_{max(0, t - tau)}^t X(r)^2 dr``.
-* brute force: ``jaxdelay.solve_dde`` from the maximising initial function and random ones.
-* stiff generators: the matrix exponential against scipy; gradients against finite differences.
+* a stiff decoupled row ``x' = a x + b x(t - tau)``, ``a = -1e6``: the same formula in closed
+  form for ``t <= tau``.
+* brute force: scipy simulations (DOP853 / Radau by the method of steps) from the maximising
+  initial function and random ones: never above ``G``, and close to it from the maximiser.
+* gradients against finite differences; the Chebyshev discretisation against scipy ``expm``.
 """
 
 import math
@@ -18,8 +21,15 @@ import scipy.linalg as sl
 from scipy.integrate import quad, solve_ivp
 
 from jaxdelay.paper.printed_matrices import paper_matrices
-from jaxdelay.stability import fts, layer_lower_bound, state_weight, worst_case_growth
-from jaxdelay.stability.exact_fts import _expm, clenshaw_curtis_weights
+from jaxdelay.stability import (
+    Chebyshev,
+    MethodOfSteps,
+    fts,
+    layer_lower_bound,
+    state_weight,
+    worst_case_growth,
+)
+from jaxdelay.stability.chebyshev_growth import _expm, clenshaw_curtis_weights
 from jaxdelay.stability.spectrum import generator_matrix
 
 A, B, TAU = -1.0, 0.5, 1.0
@@ -58,7 +68,7 @@ def test_ode_limit_scalar():
     ts = np.array([0.0, 0.5, 1.0, 3.0])
     g = worst_case_growth(jnp.array([[a]]), jnp.array([[0.2]]), 0.0, ts)
     assert np.allclose(g, np.exp(2 * (a + 0.2) * ts), rtol=1e-12)
-    res = fts(jnp.array([[a]]), jnp.array([[0.0]]), 0.0, 1.0, 2.0, t_max=2.0, n_times=11)
+    res = fts(jnp.array([[a]]), jnp.array([[0.0]]), 0.0, 1.0, 2.0, t_max=2.0)
     assert np.allclose(res.growth, np.exp(2 * a * np.asarray(res.ts)), rtol=1e-10)
     assert np.isinf(res.horizon) and np.isclose(res.margin, np.log(2.0))
 
@@ -74,13 +84,27 @@ def test_ode_limit_matrix_weighted():
     assert np.allclose(g, ref, rtol=1e-10)
 
 
-def test_scalar_dde_against_method_of_steps_and_converges_in_N():
+def test_scalar_dde_method_of_steps_is_exact():
+    """Arbitrary times and the whole grid of fts agree with the closed-form Gramian to 1e-12."""
+    a0, a1 = jnp.array([[A]]), jnp.array([[B]])
+    ts = np.array([0.0, 0.3, 0.9, 1.0, 1.5, 2.5, 2.99])
+    ref = np.array([exact_growth(t) for t in ts])
+    g = np.asarray(worst_case_growth(a0, a1, TAU, ts))
+    assert np.allclose(g, ref, rtol=1e-12)
+    res = fts(a0, a1, TAU, 1.0, 2.0, t_max=2.9)
+    grid = np.asarray(res.ts)
+    keep = grid < 3.0
+    ref = np.array([exact_growth(t) for t in grid[keep][::7]])
+    assert np.allclose(np.asarray(res.growth)[keep][::7], ref, rtol=1e-12)
+
+
+def test_scalar_dde_chebyshev_converges_in_N():
     ts = np.array([0.3, 0.9, 1.5, 2.5])
     ref = np.array([exact_growth(t) for t in ts])
     errs = []
     for N in (8, 16, 32):
-        g = np.asarray(worst_case_growth(jnp.array([[A]]), jnp.array([[B]]), TAU, ts, N=N))
-        errs.append(np.max(np.abs(g - ref) / ref))
+        g = worst_case_growth(jnp.array([[A]]), jnp.array([[B]]), TAU, ts, method=Chebyshev(N))
+        errs.append(np.max(np.abs(np.asarray(g) - ref) / ref))
     # the exact maximiser jumps at s = t - tau: algebraic convergence, ~1/N here
     assert errs[2] < 6e-3 and errs[2] < errs[1] < errs[0]
     # closed-form bound for t <= tau (the row is decoupled): equal to the Gramian there
@@ -88,18 +112,38 @@ def test_scalar_dde_against_method_of_steps_and_converges_in_N():
     assert np.allclose(lb, ref[:2], rtol=1e-10)
 
 
+def test_stiff_row_method_of_steps_resolves_the_layer():
+    """x' = a x + b x(t - tau), a = -1e6 1/s: for t <= tau exactly
+    G = e^{2 a t} + tau b^2 (e^{2 a t} - 1) / (2 a), a layer of width 1e-6 s reaching 25000.
+    The method of steps gets it to 1e-8 and its refinement to 1e-11; the Chebyshev
+    discretisation stays far below (it cannot form a history spike of width 1 / |a|)."""
+    a, b, tau = -1e6, 5e5, 0.2
+    A0, A1 = jnp.array([[a]]), jnp.array([[b]])
+    ts = np.array([1e-9, 1e-7, 1e-6, 1e-4, 0.1])
+    closed = np.exp(2 * a * ts) + tau * b**2 * np.expm1(2 * a * ts) / (2 * a)
+    g = np.asarray(worst_case_growth(A0, A1, tau, ts))
+    fine = np.asarray(worst_case_growth(A0, A1, tau, ts, method=MethodOfSteps().refined()))
+    assert np.allclose(g, closed, rtol=1e-8) and np.allclose(fine, closed, rtol=1e-11)
+    assert np.allclose(layer_lower_bound(A0, A1, tau, ts), closed, rtol=1e-12)
+    cheb = [float(worst_case_growth(A0, A1, tau, [1e-4], method=Chebyshev(N))[0]) for N in (8, 16)]
+    assert cheb[0] < cheb[1] < 0.01 * closed[3]
+
+
 def test_fts_horizon_and_margin_scalar_dde():
     # unstable scalar DDE: G grows, crosses beta / alpha once
     a, b, tau = 0.3, 0.4, 0.5
-    res = fts(jnp.array([[a]]), jnp.array([[b]]), tau, 1.0, 3.0, t_max=3.0, n_times=301, N=32)
+    res = fts(jnp.array([[a]]), jnp.array([[b]]), tau, 1.0, 3.0, t_max=3.0)
     T = float(res.horizon)
     assert 0 < T < 3.0
-    g_at = worst_case_growth(jnp.array([[a]]), jnp.array([[b]]), tau, [T], N=32)
-    assert np.isclose(float(g_at[0]), 3.0, rtol=2e-3)
-    assert np.isclose(res.margin, np.log(3.0) - np.log(np.max(res.growth)))
-    assert res.margin < 0
-    # G(0) = 1 / (1 + w0) in the discrete norm
-    assert np.isclose(res.growth[0], 1.0 / (1.0 + 0.5 / (32**2 - 1)), rtol=1e-12)
+    g_at = worst_case_growth(jnp.array([[a]]), jnp.array([[b]]), tau, [T])
+    assert np.isclose(float(g_at[0]), 3.0, rtol=2e-3)  # linear interpolation in ln G
+    inside = np.asarray(res.ts) <= 3.0
+    assert np.isclose(res.margin, np.log(3.0) - np.log(np.max(np.asarray(res.growth)[inside])))
+    assert res.margin < 0 and np.isclose(res.growth[0], 1.0, rtol=1e-14)  # G(0) = 1 exactly
+    cheb = fts(jnp.array([[a]]), jnp.array([[b]]), tau, 1.0, 3.0, t_max=3.0, method=Chebyshev(32))
+    # G_N(0) = 1 / (1 + w0) in the discrete norm; the horizon within the discretisation error
+    assert np.isclose(cheb.growth[0], 1.0 / (1.0 + 0.5 / (32**2 - 1)), rtol=1e-12)
+    assert abs(float(cheb.horizon) - T) < 0.02 * T
 
 
 def _chebyshev_interpolant(s_nodes, values):
@@ -120,24 +164,60 @@ def _chebyshev_interpolant(s_nodes, values):
     return phi
 
 
-def _simulate(A0, A1, tau, phi, t1):
-    """Method of steps with scipy (DOP853, dense output per delay interval): x(t1)."""
+def _linear_interpolant(s_nodes, values):
+    """Piecewise-linear history through the (graded) nodes of the method of steps."""
+    s_nodes, values = np.asarray(s_nodes), np.asarray(values)
+    keep = np.concatenate([[True], np.diff(s_nodes) > 0])
+    s_nodes, values = s_nodes[keep], values[keep]
+
+    def phi(s):
+        return np.array([np.interp(s, s_nodes, values[:, i]) for i in range(values.shape[1])])
+
+    phi.nodes, phi.values = s_nodes, values
+    return phi
+
+
+def _linear_norm2(phi, tau, R, phi_zero):
+    """M2 norm of (phi_zero, piecewise-linear history): exact per interval."""
+    s, v = phi.nodes, phi.values * np.sqrt(R)
+    w = np.diff(s)[:, None]
+    integral = np.sum(w * (v[:-1] ** 2 + v[:-1] * v[1:] + v[1:] ** 2) / 3.0)
+    return float(np.sum(phi_zero**2 * R)) + integral / tau
+
+
+def _simulate(A0, A1, tau, phi, t1, x0=None, method="DOP853", breaks=()):
+    """Method of steps with scipy (dense output per delay interval): x(t1)."""
     segments = [(-tau, 0.0, phi)]
-    x, t = np.asarray(phi(0.0), float), 0.0
+    x = np.asarray(phi(0.0) if x0 is None else x0, float)
+    t = 0.0
     while t < t1 - 1e-14:
         t_end = min(t + tau, t1)
         past = segments[-1][2]
-        sol = solve_ivp(
-            lambda s, y, past=past: A0 @ y + A1 @ past(s - tau),
-            (t, t_end),
-            x,
-            method="DOP853",
-            rtol=1e-11,
-            atol=1e-13,
-            dense_output=True,
-        )
-        segments.append((t, t_end, sol.sol))
-        x, t = sol.y[:, -1], t_end
+        # step onto the history's kinks (the graded nodes) so the layers are resolved
+        stops = sorted({t, t_end, *[b + tau for b in breaks if t < b + tau < t_end]})
+        pieces = []
+        for lo, hi in zip(stops[:-1], stops[1:]):
+            sol = solve_ivp(
+                lambda s, y, past=past: A0 @ y + A1 @ past(s - tau),
+                (lo, hi),
+                x,
+                method=method,
+                rtol=1e-11,
+                atol=1e-13,
+                dense_output=True,
+                jac=A0 if method == "Radau" else None,
+            )
+            pieces.append((lo, hi, sol.sol))
+            x = sol.y[:, -1]
+
+        def dense(s, pieces=pieces):
+            for lo, hi, f in pieces:
+                if s <= hi:
+                    return f(s)
+            return pieces[-1][2](s)
+
+        segments.append((t, t_end, dense))
+        t = t_end
     return x
 
 
@@ -151,21 +231,26 @@ def test_brute_force_simulation_never_exceeds_G():
     A0 = np.array([[-0.5, 1.0], [-2.0, -0.3]])
     A1 = np.array([[0.0, 0.0], [-0.8, 0.4]])
     tau, R = 0.4, np.array([1.0, 0.5])
-    res = fts(A0, A1, tau, 1.0, 1e6, weight=R, t_max=2.0, n_times=41, N=32)
+    res = fts(A0, A1, tau, 1.0, 1e6, weight=R, t_max=2.0)
     t_star, g_star = float(res.t_worst), float(res.growth_worst)
-    g_fine = float(worst_case_growth(A0, A1, tau, [t_star], weight=R, N=64)[0])
-    assert t_star > tau and abs(g_fine - g_star) / g_fine < 0.02  # discretisation error
+    assert t_star > tau
+    phi = _linear_interpolant(res.s_nodes, res.phi_nodes)
+    x = _simulate(A0, A1, tau, phi, t_star, x0=np.asarray(res.phi_zero))
+    best = np.sum(x**2 * R) / _linear_norm2(phi, tau, R, np.asarray(res.phi_zero))
+    assert 0.999 * g_star <= best <= g_star * (1 + 1e-6)  # the maximiser realises G
+
+    cheb = fts(A0, A1, tau, 1.0, 1e6, weight=R, t_max=2.0, method=Chebyshev(32, 41))
+    assert abs(float(cheb.growth_worst) - g_star) / g_star < 0.02  # discretisation error
 
     def ratio(values):
-        phi = _chebyshev_interpolant(res.s_nodes, values)
+        phi = _chebyshev_interpolant(np.asarray(cheb.s_nodes), values)
         x = _simulate(A0, A1, tau, phi, t_star)
         return np.sum(x**2 * R) / _m2_norm2(phi, tau, R)
 
-    best = ratio(np.asarray(res.phi_nodes))
-    assert 0.9 * g_star <= best <= g_fine * (1 + 1e-3)  # the maximiser realises G within 10 %
+    assert 0.9 * g_star <= ratio(np.asarray(cheb.phi_nodes)) <= g_star * (1 + 1e-6)
     rng = np.random.default_rng(1)
     for _ in range(4):
-        assert ratio(rng.normal(size=res.phi_nodes.shape)) <= g_fine * (1 + 1e-3)
+        assert ratio(rng.normal(size=cheb.phi_nodes.shape)) <= g_star * (1 + 1e-6)
 
 
 @pytest.mark.slow
@@ -179,9 +264,10 @@ def test_stiff_paper_generator_expm_matches_scipy():
         assert np.all(np.isfinite(ours))
         assert np.max(np.abs(ours - ref)) <= 1e-9 * max(1.0, np.max(np.abs(ref)))
     # the grid propagation (one exponential, repeated products) agrees with direct exponentials
-    res = fts(A0, A1, 0.2, 1.0, 1e12, t_max=1.0, n_times=11, N=16)
+    method = Chebyshev(16, 11)
+    res = fts(A0, A1, 0.2, 1.0, 1e12, t_max=1.0, method=method)
     idx = jnp.array([0, 5, 20, 45, 50])
-    direct = worst_case_growth(A0, A1, 0.2, res.ts[idx], N=16)
+    direct = worst_case_growth(A0, A1, 0.2, res.ts[idx], method=method)
     assert np.allclose(res.growth[idx], direct, rtol=1e-8)
 
 
@@ -190,43 +276,41 @@ def test_gradients_match_finite_differences():
 
     @jax.jit
     def margin_and_horizon(b):
-        r = fts(jnp.array([[a]]), jnp.array([[b]]), tau, 1.0, 3.0, t_max=3.0, n_times=61, N=8)
+        r = fts(jnp.array([[a]]), jnp.array([[b]]), tau, 1.0, 3.0, t_max=3.0)
         return jnp.stack([r.margin, r.horizon])
 
     b, h = 0.4, 1e-5
     jac = np.asarray(jax.jacfwd(margin_and_horizon)(b))
     fd = (np.asarray(margin_and_horizon(b + h)) - np.asarray(margin_and_horizon(b - h))) / (2 * h)
-    assert np.all(np.isfinite(jac)) and np.allclose(jac, fd, rtol=1e-4)
+    assert np.all(np.isfinite(jac)) and np.allclose(jac, fd, rtol=1e-5)
 
-    # delay gradient of G at one time
+    # delay gradient of G at one time off the breakpoints k tau, where G is smooth in tau
+    # (tau traced: a static segment count)
+    method = MethodOfSteps(segments=3)
+
     def g(t):
-        return worst_case_growth(jnp.array([[-1.0]]), jnp.array([[0.5]]), t, [1.2], N=12)[0]
+        return worst_case_growth(jnp.array([[-1.0]]), jnp.array([[0.5]]), t, [1.3], method=method)[0]
 
     fd = (float(g(0.6 + h)) - float(g(0.6 - h))) / (2 * h)
-    assert np.isclose(float(jax.grad(g)(0.6)), fd, rtol=1e-4)
+    assert np.isclose(float(jax.grad(g)(0.6)), fd, rtol=1e-6)
 
 
 def test_vmap_over_delay_and_gain():
     A0 = jnp.array([[-1.0]])
+    steps = MethodOfSteps(segments=10)
 
-    def margin(tau, b):
-        return fts(A0, jnp.array([[b]]), tau, 1.0, 2.0, t_max=3.0, n_times=61, N=8).margin
+    def margin(tau, b, method=steps):
+        return fts(A0, jnp.array([[b]]), tau, 1.0, 2.0, t_max=3.0, method=method).margin
 
-    taus = jnp.array([0.0, 0.3, 0.6])
+    taus = jnp.array([0.3, 0.45, 0.6])
     bs = jnp.array([0.5, 0.9, 1.3])
     vm = jax.jit(jax.vmap(margin))(taus, bs)
-    assert np.allclose(vm, [margin(t, b) for t, b in zip(taus, bs)], rtol=1e-10)
-
-
-def test_stiff_layer_bound_and_discrete_growth_below_it():
-    """A decoupled fast row (a = -1e6 1/s): the exact layer value is tau b^2 / (2 |a|); degree-N
-    polynomial histories cannot realise the spike, so G_N stays below it and grows with N."""
-    a, b, tau = -1e6, 5e5, 0.2
-    A0, A1 = jnp.array([[a]]), jnp.array([[b]])
-    lb = float(layer_lower_bound(A0, A1, tau, [1e-4])[0])
-    assert np.isclose(lb, tau * b**2 / (2 * abs(a)), rtol=1e-9)
-    g = [float(worst_case_growth(A0, A1, tau, [1e-4], N=N)[0]) for N in (8, 16)]
-    assert g[0] < g[1] <= lb
+    assert np.allclose(vm, [margin(float(t), float(b), None) for t, b in zip(taus, bs)], rtol=1e-10)
+    # the Chebyshev path also takes tau = 0 under vmap (the ODE limit)
+    cheb = Chebyshev(8, 61)
+    taus = jnp.array([0.0, 0.3, 0.6])
+    vm = jax.jit(jax.vmap(lambda t, b: margin(t, b, cheb)))(taus, bs)
+    assert np.allclose(vm, [margin(t, b, cheb) for t, b in zip(taus, bs)], rtol=1e-10)
 
 
 def test_state_weight_layout_and_errors():
@@ -238,8 +322,16 @@ def test_state_weight_layout_and_errors():
         worst_case_growth(jnp.eye(2), jnp.eye(2), 0.1, [0.0], weight=[1.0, -1.0])
     with pytest.raises(ValueError, match="t_final"):
         fts(jnp.eye(2), jnp.eye(2), 0.1, 1.0, 2.0, t_max=1.0, t_final=2.0)
-    with pytest.raises(ValueError, match="N"):
-        worst_case_growth(jnp.eye(2), jnp.eye(2), 0.1, [0.0], N=1)
+    with pytest.raises(ValueError, match="Chebyshev.N"):
+        Chebyshev(1)
+    with pytest.raises(ValueError, match="steps_per_delay"):
+        MethodOfSteps(steps_per_delay=24)
+    with pytest.raises(ValueError, match="at most 400"):
+        fts(jnp.eye(2), jnp.eye(2), 1e-3, 1.0, 2.0, t_max=1.0)
+    with pytest.raises(ValueError, match="segments"):
+        jax.jit(lambda t: fts(-jnp.eye(1), jnp.eye(1), t, 1.0, 2.0, t_max=1.0).margin)(0.5)
+    with pytest.raises(ValueError, match="method"):
+        fts(jnp.eye(2), jnp.eye(2), 0.1, 1.0, 2.0, method="steps")
 
 
 def test_fts_hinge_is_the_negative_part_of_the_margin():
@@ -247,13 +339,13 @@ def test_fts_hinge_is_the_negative_part_of_the_margin():
 
     a, b, tau = 0.3, 0.4, 0.5
     for beta in (1.5, 50.0):
-        r = fts(jnp.array([[a]]), jnp.array([[b]]), tau, 1.0, beta, t_max=3.0, n_times=151, N=12)
+        r = fts(jnp.array([[a]]), jnp.array([[b]]), tau, 1.0, beta, t_max=3.0)
         assert np.isclose(fts_hinge(r.growth, r.ts, 1.0, beta, 3.0), max(-float(r.margin), 0.0))
 
 
 @pytest.mark.slow
 def test_design_fts_term_gradient_matches_finite_differences():
-    """The ``fts`` loss term of PDDesign on the paper robot (learned PD gains, tau = 0.2 s)."""
+    """The exact-FTS loss term on the paper robot (learned PD gains, tau = 0.2 s)."""
     from jaxdelay.design import pd_design
     from jaxdelay.paper import PAPER_Q0, paper_plant
     from jaxdelay.paper.fts_table import LEARNED_PD
@@ -270,8 +362,7 @@ def test_design_fts_term_gradient_matches_finite_differences():
         weights={"fts": 1.0},
         alpha=1.0,
         beta=2.0,
-        fts_target=1.0,
-        N=16,
+        fts_target=0.4,
     )
     g = {k: jnp.asarray(v) for k, v in LEARNED_PD.items()}
     loss, grad = jax.value_and_grad(design.loss)(g)
@@ -290,37 +381,44 @@ def test_full_weight_equals_identity_weight_in_transformed_coordinates():
     L = np.array([[1.0, 0.0], [0.7, 0.5]])
     T, Ti = L.T, np.linalg.inv(L.T)
     ts = [0.2, 0.9]
-    g_R = worst_case_growth(A0, A1, 0.5, ts, weight=L @ L.T, N=12)
-    g_I = worst_case_growth(T @ A0 @ Ti, T @ A1 @ Ti, 0.5, ts, N=12)
+    g_R = worst_case_growth(A0, A1, 0.5, ts, weight=L @ L.T)
+    g_I = worst_case_growth(T @ A0 @ Ti, T @ A1 @ Ti, 0.5, ts)
     assert np.allclose(g_R, g_I, rtol=1e-9)
 
 
-@pytest.mark.slow
-def test_stiff_learned_loop_maximiser_realises_G_in_simulation():
-    """The learned PD loop (|a22| = 4e7 1/s), simulated from the N = 24 maximiser with a stiff
-    solver (scipy Radau): the growth (a rigorous lower bound on the exact G) is far above 1, so
-    the loop is not FTS there, but it is only within a factor 3 of G_N: on this stiff loop the
-    discrete evolution is not converged (the closed-form layer value is larger still)."""
+def _learned_loop():
     from jaxdelay.paper import PAPER_Q0, paper_plant
     from jaxdelay.paper.fts_table import BANDWIDTH, learned_pd, loop_matrices
     from jaxdelay.paper.references import AMPLITUDE
 
     A0, A1, _ = loop_matrices(paper_plant(), learned_pd(), PAPER_Q0)
-    R = np.asarray(state_weight(AMPLITUDE, BANDWIDTH))
-    res = fts(A0, A1, 0.2, 1.0, 1e9, weight=R, t_max=1.0, n_times=21, N=24)
+    return A0, A1, np.asarray(state_weight(AMPLITUDE, BANDWIDTH))
+
+
+def test_stiff_learned_loop_converges_under_refinement():
+    """The learned PD loop (|a22| up to 4e7 1/s, delayed velocity feedback): G at the layer
+    peak, after the first echo and later agrees with the refined mesh (2x steps, 2 more Gauss
+    points) to 1e-6, where the Chebyshev G_N doubles from N = 24 to 48."""
+    A0, A1, R = _learned_loop()
+    ts = np.array([1e-7, 0.2 + 1e-7, 0.3, 0.5, 0.95])
+    method = MethodOfSteps(segments=5)
+    g = np.asarray(worst_case_growth(A0, A1, 0.2, ts, weight=R, method=method))
+    fine = np.asarray(worst_case_growth(A0, A1, 0.2, ts, weight=R, method=method.refined()))
+    assert np.allclose(g, fine, rtol=1e-6)
+    assert g[0] > 1e6 and g[0] > g[1] > g[3] > g[4]  # the spike, then decaying echoes
+
+
+@pytest.mark.slow
+def test_stiff_learned_loop_maximiser_realises_G_in_simulation():
+    """The learned PD loop simulated with a stiff solver (scipy Radau, stepping onto the graded
+    history nodes) from the maximiser at the peak of G: the simulated growth reaches G within
+    1 % and does not exceed it; random histories stay below."""
+    A0, A1, R = _learned_loop()
+    res = fts(A0, A1, 0.2, 1.0, 1e9, weight=R, t_max=0.4)
     t_star, g_star = float(res.t_worst), float(res.growth_worst)
-    assert 0 < t_star < 0.2 and g_star > 100
-    phi = _chebyshev_interpolant(res.s_nodes, np.asarray(res.phi_nodes))
-    sol = solve_ivp(
-        lambda s, y: A0 @ y + A1 @ phi(s - 0.2),
-        (0.0, t_star),
-        phi(0.0),
-        method="Radau",
-        rtol=1e-10,
-        atol=1e-12,
-        jac=A0,
-    )
-    x = sol.y[:, -1]
-    ratio = np.sum(x**2 * R) / _m2_norm2(phi, 0.2, R)
-    assert ratio > 100 and g_star / 3 < ratio < 3 * g_star
-    assert g_star < float(layer_lower_bound(A0, A1, 0.2, [t_star], weight=R)[0])
+    assert 0 < t_star < 1e-5 and g_star > 1e6
+    phi = _linear_interpolant(res.s_nodes, res.phi_nodes)
+    phi0 = np.asarray(res.phi_zero)
+    x = _simulate(A0, A1, 0.2, phi, t_star, x0=phi0, method="Radau", breaks=phi.nodes)
+    ratio = np.sum(x**2 * R) / _linear_norm2(phi, 0.2, R, phi0)
+    assert 0.99 * g_star < ratio <= g_star * (1 + 1e-6)

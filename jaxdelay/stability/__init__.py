@@ -5,7 +5,8 @@
   discretisation + Newton polish), differentiable by the implicit-function theorem.
 * :func:`critical_delay` -- smallest delay at which stability is lost.
 * :func:`worst_case_growth`, :func:`fts` -- exact finite-time stability (worst-case growth of
-  the solution operator in the M2 norm, pseudospectral discretisation).
+  the solution operator in the M2 norm: the fundamental matrix by the method of steps, or the
+  pseudospectral discretisation).
 
 Modules are named for what they hold (``theorem1_condition``: Theorem 1; ``exact_fts``: the
 exact finite-time growth; ``delay_margin``: the critical delay) so that the functions
@@ -20,7 +21,9 @@ from jaxdelay.stability.delay_margin import (
     deflate_structural_zeros,
 )
 from jaxdelay.stability.exact_fts import (
+    Chebyshev,
     FTSResult,
+    MethodOfSteps,
     fts,
     fts_hinge,
     horizon_from_growth,
@@ -41,8 +44,10 @@ from jaxdelay.stability.spectrum import (
 from jaxdelay.stability.theorem1_condition import Theorem1Result, pi_matrix, theorem1
 
 __all__ = [
+    "Chebyshev",
     "CriticalDelayResult",
     "FTSResult",
+    "MethodOfSteps",
     "RootsResult",
     "Theorem1Result",
     "characteristic_matrix",
