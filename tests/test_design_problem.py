@@ -17,7 +17,7 @@ from jaxdelay.control import (
     GravityCompensation,
 )
 from jaxdelay.reference import JointStep
-from jaxdelay.stability import state_weight
+from jaxdelay.stability import Chebyshev, state_weight
 
 
 @pytest.fixture(scope="module")
@@ -30,7 +30,8 @@ REF = JointStep([0.0], [0.01], 0.1)
 # The dict-based PDDesign.loss of jaxdelay 0.1.0 (commit 8ecf3a3, before this layer replaced
 # it), one term at a time, at Kp = 2, Kv = 0.01 on the slide: pd_design(plant, REF, 0.05, 1.0,
 # 2e-3, 0.01, x0=0, weights={term: 1}, u_scale=0.3, u_max=0.005, abscissa_target=50,
-# t_final=1e-3, alpha=1, beta=3, fts_target=0.5, N=12).
+# t_final=1e-3, alpha=1, beta=3, fts_target=0.5, N=12); its fts term was the Chebyshev
+# discretisation at N = 12 on 51 times.
 OLD_LOSS = {
     "tracking": 0.22490819893289335,
     "effort": 0.0011955600656480354,
@@ -48,7 +49,9 @@ def _terms():
         "voltage": jdd.VoltageExcess(0.005),
         "abscissa": jdd.AbscissaHinge(50.0, N=12),
         "theorem1": jdd.Theorem1Margin(1.0, 3.0, 1e-3),
-        "fts": jdd.FTSMargin(1.0, 3.0, 0.5, state_weight(jnp.asarray([0.01]), 10.0), N=12),
+        "fts": jdd.FTSMargin(
+            1.0, 3.0, 0.5, state_weight(jnp.asarray([0.01]), 10.0), method=Chebyshev(12, 51)
+        ),
     }
 
 
@@ -185,7 +188,7 @@ def test_leaves_and_derivative_time_are_inverse_maps():
         (lambda: jdd.AbscissaHinge(N=3), r"AbscissaHinge.N must be in \[4, 200\] \(an integer\)"),
         (lambda: jdd.Theorem1Margin(beta=0.0), "Theorem1Margin.beta"),
         (lambda: jdd.FTSMargin(horizon=-1.0), "FTSMargin.horizon"),
-        (lambda: jdd.FTSMargin(n_times=1), "FTSMargin.n_times"),
+        (lambda: jdd.FTSMargin(method="steps"), "FTSMargin.method"),
     ],
 )
 def test_bad_parametrization_or_term_names_the_parameter(make, match):

@@ -25,8 +25,6 @@ The same problem in the typed API::
 
 from __future__ import annotations
 
-import dataclasses
-
 import equinox as eqx
 import jax.numpy as jnp
 import numpy as np
@@ -141,9 +139,9 @@ class PDDesign(eqx.Module):
         """The delayed closed loop with these gains (``dt`` overrides the design's step)."""
         return self.problem.simulate(_pd(gains), dt)
 
-    def fts(self, gains, n_times: int = 51):
+    def fts(self, gains):
         """Exact FTS (:func:`jaxdelay.stability.fts`) of the linearised loop on [0, fts_target]."""
-        term = dataclasses.replace(self._term("fts"), n_times=n_times)
+        term = self._term("fts")
         return term.result(self.problem.linearize(_pd(gains)), self.problem.tau)
 
     def metrics(self, gains, dt: float | None = None, trajectory: bool = False) -> dict:
@@ -227,7 +225,7 @@ def pd_design(
         AbscissaHinge(abscissa_target, w["abscissa"], N),
         Theorem1Margin(alpha, beta, t_final, w["theorem1"]),
         FTSMargin(
-            alpha, beta, fts_target, state_weight(jnp.asarray(scale), FTS_BANDWIDTH), w["fts"], N
+            alpha, beta, fts_target, state_weight(jnp.asarray(scale), FTS_BANDWIDTH), w["fts"]
         ),
     )
     return PDDesign(

@@ -27,7 +27,7 @@ loss) and its own parameters. Two kinds, by what they read:
   :class:`Theorem1Margin` (``alpha, beta, t_final``)  max(-margin, 0), Theorem 1's margin of
                                                       condition (23) at ``t_final``
   :class:`FTSMargin` (``alpha, beta, horizon,``       max(ln max_{t <= horizon} G(t) -
-  ``state_weight, N, n_times``)                       ln(beta / alpha), 0), exact FTS
+  ``state_weight, method``)                           ln(beta / alpha), 0), exact FTS
   ==================================================  ==========================================
 
 Every constructor checks its input and names the parameter and the allowed range. Array
@@ -48,7 +48,14 @@ from jax import Array
 from jaxdelay.design.objectives import control_effort, tracking_error, voltage_excess
 from jaxdelay.loop.closed_loop import Simulation
 from jaxdelay.loop.linearization import Linearization
-from jaxdelay.stability import fts, fts_hinge, spectral_abscissa, theorem1
+from jaxdelay.stability import (
+    Chebyshev,
+    MethodOfSteps,
+    fts,
+    fts_hinge,
+    spectral_abscissa,
+    theorem1,
+)
 from jaxdelay.validate import check_chebyshev_degree, check_delay, check_positive
 
 __all__ = [
@@ -225,15 +232,16 @@ class FTSMargin(AbstractLinearizationTerm):
     """Exact finite-time stability on ``[0, horizon]``: ``max(ln max_{t <= horizon} G(t) -
     ln(beta / alpha), 0)`` with ``G`` the worst-case growth of :func:`jaxdelay.stability.fts`
     in the M2 norm with state weight ``R``; zero iff the loop is finite-time stable on
-    ``[0, horizon]`` for ``||phi||^2 <= alpha``, ``|x|_R^2 < beta`` (on an ``n_times`` grid, at
-    Chebyshev degree ``N``; on stiff loops with delayed velocity feedback ``G_N`` is not
-    converged in ``N``: check ``2N``).
+    ``[0, horizon]`` for ``||phi||^2 <= alpha``, ``|x|_R^2 < beta``.
 
     Args:
         alpha, beta: > 0.  horizon: [s] > 0 (static).  state_weight: R of the state norm, a
             positive diagonal ``(m,)`` (e.g. :func:`jaxdelay.stability.state_weight`), a
-            symmetric positive definite ``(m, m)``, or None for the identity.
-        N: Chebyshev degree >= 4.  n_times: grid points on [0, horizon] (>= 2).  weight: >= 0.
+            symmetric positive definite ``(m, m)``, or None for the identity.  weight: >= 0.
+        method: :class:`jaxdelay.stability.MethodOfSteps` (default; exact up to quadrature;
+            under ``vmap`` over the delay give it ``segments >= horizon / tau``) or
+            :class:`jaxdelay.stability.Chebyshev` (not converged on stiff loops with delayed
+            velocity feedback).
     """
 
     alpha: Array
@@ -241,11 +249,10 @@ class FTSMargin(AbstractLinearizationTerm):
     state_weight: Array | None
     horizon: float = eqx.field(static=True)
     weight: float = eqx.field(static=True)
-    N: int = eqx.field(static=True)
-    n_times: int = eqx.field(static=True)
+    method: MethodOfSteps | Chebyshev = eqx.field(static=True)
 
     def __init__(
-        self, alpha=1.0, beta=2.0, horizon=1.0, state_weight=None, weight=1.0, N=24, n_times=51
+        self, alpha=1.0, beta=2.0, horizon=1.0, state_weight=None, weight=1.0, method=None
     ):
         self.alpha = check_positive("FTSMargin.alpha", alpha, shape=())
         self.beta = check_positive("FTSMargin.beta", beta, shape=())
@@ -261,10 +268,13 @@ class FTSMargin(AbstractLinearizationTerm):
             state_weight = jnp.asarray(R)
         self.state_weight = state_weight
         self.weight = check_weight(weight, "FTSMargin.weight")
-        self.N = check_chebyshev_degree("FTSMargin.N", N)
-        if isinstance(n_times, bool) or not isinstance(n_times, int | np.integer) or n_times < 2:
-            raise ValueError(f"FTSMargin.n_times must be an integer >= 2; got {n_times!r}")
-        self.n_times = int(n_times)
+        method = MethodOfSteps() if method is None else method
+        if not isinstance(method, MethodOfSteps | Chebyshev):
+            raise ValueError(
+                "FTSMargin.method must be MethodOfSteps(...) or Chebyshev(...); got "
+                f"{type(method).__name__}"
+            )
+        self.method = method
 
     def result(self, lin: Linearization, tau):
         """The full :class:`~jaxdelay.stability.FTSResult` on ``[0, horizon]``."""
@@ -276,8 +286,7 @@ class FTSMargin(AbstractLinearizationTerm):
             self.beta,
             weight=self.state_weight,
             t_max=self.horizon,
-            n_times=self.n_times,
-            N=self.N,
+            method=self.method,
         )
 
     def __call__(self, lin, tau):

@@ -1,9 +1,9 @@
 """Exact finite-time stability beside Theorem 1 for linearised loops (report and ``compare``).
 
 For each loop ``(A_L0, A_L1)`` at one delay: Theorem 1's horizon (eq. 23, Pi as printed), the
-exact horizon ``T*`` and margin of :func:`jaxdelay.stability.fts` (M2 norm, at N and 2N), an
-upper bound on the exact ``T*`` from :func:`jaxdelay.stability.layer_lower_bound`, and a figure
-of ``G(t)`` per loop. Norm weights: the identity (Theorem 1's ``|x|``) and the robot default
+exact horizon ``T*`` and margin of :func:`jaxdelay.stability.fts` (M2 norm, method of steps on
+the fundamental matrix, with its refined mesh as the convergence check), and a figure of
+``G(t)`` per loop. Norm weights: the identity (Theorem 1's ``|x|``) and the robot default
 :func:`jaxdelay.stability.state_weight` (positions by the reference amplitudes, velocities by
 amplitude x 10 rad/s).
 """
@@ -20,11 +20,10 @@ from jaxdelay.loop.linearization import linearize
 from jaxdelay.paper.references import AMPLITUDE
 from jaxdelay.reference import JointStep
 from jaxdelay.stability import (
+    MethodOfSteps,
     fts,
-    generator_eigenvalues,
     horizon_from_growth,
     layer_lower_bound,
-    spectral_abscissa,
     state_weight,
     theorem1,
 )
@@ -87,86 +86,73 @@ def fts_comparison(
     figure_name: str,
     *,
     pairs=PAIRS,
-    N: int = 24,
+    method: MethodOfSteps | None = None,
     t_max: float = 10.0,
-    n_times: int = 201,
     amplitude=AMPLITUDE,
 ) -> tuple[Table, Curves, list[str], dict]:
     """Theorem 1 vs exact FTS for ``loops = {label: (A0, A1, controller_states)}`` at ``tau``.
 
     Returns ``(table, figure spec (file ``figure_name``), findings, metrics)``;
     ``metrics[label]`` holds the numbers of each row (JSON-ready). Cost: four
-    :func:`~jaxdelay.stability.fts` grids per loop (two weights, N and 2N). ``amplitude``:
-    the joint amplitudes of the robot weight (default the paper robot's).
+    :func:`~jaxdelay.stability.fts` grids per loop (two weights; ``method`` and its refinement,
+    the convergence check). ``amplitude``: the joint amplitudes of the robot weight (default
+    the paper robot's).
     """
+    method = MethodOfSteps() if method is None else method
     rows, growth, findings, metrics = [], {}, [], {}
+    worst_change = 0.0
     for label, (A0, A1, nz) in loops.items():
         R = state_weight(amplitude, BANDWIDTH, controller_states=nz)
         weights = {"identity": None, "robot": R}
         metrics[label] = []
         for wname, w in weights.items():
-            # G does not depend on (alpha, beta): one grid per weight and N serves every pair
+            # G does not depend on (alpha, beta): one grid per weight and mesh serves every pair
             res, fine = (
-                fts(A0, A1, tau, 1.0, 1.0, weight=w, t_max=t_max, n_times=n_times, N=k)
-                for k in (N, 2 * N)
+                fts(A0, A1, tau, 1.0, 1.0, weight=w, t_max=t_max, method=m)
+                for m in (method, method.refined())
             )
+            ts = np.asarray(res.ts)
+            inside = ts <= t_max
+            g, g_fine = np.asarray(res.growth)[inside], np.asarray(fine.growth)
+            g_fine = np.interp(ts[inside], np.asarray(fine.ts), g_fine)
+            grid_change = float(np.max(np.abs(np.log(g_fine) - np.log(g))))
+            worst_change = max(worst_change, grid_change)
             for alpha, beta in pairs:
                 r = beta / alpha
                 t1h = float(theorem1(A0, A1, tau, alpha, beta).horizon)
-                T = float(horizon_from_growth(res.ts, res.growth, r))
-                T2 = float(horizon_from_growth(fine.ts, fine.growth, r))
+                T = float(horizon_from_growth(ts[inside], g, r))
+                T2 = float(horizon_from_growth(np.asarray(fine.ts), np.asarray(fine.growth), r))
                 row = dict(
                     weight=wname,
                     alpha=alpha,
                     beta=beta,
                     theorem1_horizon=t1h,
                     horizon=T,
-                    horizon_2N=T2,
-                    horizon_upper_bound=horizon_upper_bound(A0, A1, tau, w, r),
-                    margin=float(np.log(r) - np.log(np.max(res.growth))),
-                    margin_2N=float(np.log(r) - np.log(np.max(fine.growth))),
+                    horizon_refined=T2,
+                    max_growth=float(np.max(g)),
+                    margin=float(np.log(r) - np.log(np.max(g))),
                 )
                 metrics[label].append(row)
                 ratio = T / t1h if t1h > 0 else float("inf")
                 rows.append(
-                    [
-                        label,
-                        wname,
-                        alpha,
-                        beta,
-                        t1h,
-                        T,
-                        T2,
-                        row["horizon_upper_bound"],
-                        row["margin"],
-                        ratio,
-                    ]
+                    [label, wname, alpha, beta, t1h, T, T2, row["max_growth"], row["margin"], ratio]
                 )
             if wname == "robot":
-                growth[label] = (np.asarray(res.ts), np.asarray(res.growth))
-        # exp(A_N t) grows wherever the discrete generator has a spurious root to the right
-        spurious = float(np.max(np.asarray(generator_eigenvalues(A0, A1, tau, N)).real))
-        exact = float(spectral_abscissa(A0, A1, tau))
-        if spurious > max(exact, 0.0) + 1e-9:
-            findings.append(
-                f"{label}: the N = {N} generator has a spurious eigenvalue with real part "
-                f"{spurious:.3g} 1/s (exact abscissa {exact:.3g} 1/s), so its G_N grows for "
-                "large t: a discretisation artefact (near-neutral root chain at |s tau| ~ N); "
-                "its margin over long horizons is not to be trusted, compare N and 2N."
-            )
+                growth[label] = (ts[inside], g)
     table = Table(
-        f"Theorem 1 vs exact finite-time stability at tau = {tau} s (M2 norm of the history, "
-        f"N = {N} and {2 * N}; weight 'robot': positions / amplitude, velocities / (amplitude x "
-        f"{BANDWIDTH:g} rad/s); margin over [0, {t_max:g}] s)",
+        f"Theorem 1 vs exact finite-time stability at tau = {tau} s (M2 norm of the history; "
+        f"G by the method of steps on the fundamental matrix, and on the refined mesh; weight "
+        f"'robot': positions / amplitude, velocities / (amplitude x {BANDWIDTH:g} rad/s); "
+        f"max G and margin over [0, {t_max:g}] s)",
         [
             "design",
             "weight",
             "alpha",
             "beta",
             "Theorem 1 horizon [s]",
-            f"exact T* [s] (N={N})",
-            f"T* (N={2 * N})",
-            "T* <= (closed-form layer)",
+            "exact T* [s]",
+            "T* (refined mesh)",
+            "max G",
             "margin",
             "T* / Theorem 1",
         ],
@@ -174,7 +160,7 @@ def fts_comparison(
     )
     fig = Curves(
         figure_name,
-        f"Worst-case growth G(t) at tau = {tau} s (robot weight, N = {N})",
+        f"Worst-case growth G(t) at tau = {tau} s (robot weight, method of steps)",
         x=next(iter(growth.values()))[0][1:],  # t = 0 left out of the log axis
         series={k: g[1:] for k, (_, g) in growth.items()},
         xlabel="t [s]",
@@ -183,13 +169,14 @@ def fts_comparison(
         logy=True,
     )
     findings.append(
-        "Exact finite-time stability (M2 norm ||phi||^2 = |phi(0)|^2 + (1/tau) int |phi|^2): "
-        "loops with delayed velocity feedback into the motors' fast velocity loop (a22 ~ 1e5-4e7 "
-        "1/s) have a worst case made of a history spike of width 1/|a22|: it costs little in the "
-        "norm and is amplified within ~1/|a22| seconds, so G jumps to ~tau |A_L1 row|^2 / (2 "
-        "|a22|) (closed-form column) and T* is of the order of Theorem 1's horizon. Degree-N "
-        "polynomial histories cannot form that spike: the N and 2N columns then disagree and "
-        "the closed-form bound is the number to trust. Loops without it (eq. 19 PD, Kv = 0) are "
-        "converged in N and finite-time stable for seconds."
+        "Exact finite-time stability (M2 norm ||phi||^2 = |phi(0)|^2 + (1/tau) int |phi|^2), G "
+        "from the fundamental matrix by the method of steps; the refined mesh (2x steps, 2 more "
+        f"Gauss points) changes G by at most {worst_change:.1e} (relative) on any grid time of "
+        "any loop. Loops with delayed velocity feedback into the motors' fast velocity loop "
+        "(a22 ~ 1e5-4e7 1/s) have a worst case made of a history spike of width 1/|a22|: it "
+        "costs little in the norm and is amplified within ~1/|a22| seconds, so G jumps within "
+        "microseconds and T* is of the order of Theorem 1's horizon; the spike echoes at every "
+        "k tau, decaying with the loop. Loops without it (eq. 19 PD, Kv = 0) are finite-time "
+        "stable for seconds."
     )
     return table, fig, findings, metrics

@@ -51,7 +51,7 @@ TERMS = {
     "abscissa": lambda o, amp: AbscissaHinge(o.abscissa_target, o.abscissa, o.N),
     "theorem1": lambda o, amp: Theorem1Margin(o.alpha, o.beta, o.t_final, o.theorem1),
     "fts": lambda o, amp: FTSMargin(
-        o.alpha, o.beta, o.fts_target, state_weight(jnp.asarray(amp), FTS_BANDWIDTH), o.fts, o.N
+        o.alpha, o.beta, o.fts_target, state_weight(jnp.asarray(amp), FTS_BANDWIDTH), o.fts
     ),
 }
 
