@@ -1,10 +1,12 @@
 """Cost and convergence of the exact finite-time-stability measure (jaxdelay.stability.fts).
 
-* cost of one :func:`~jaxdelay.stability.fts` grid (201 + 40 times on [0, 10] s) against one
-  :func:`~jaxdelay.stability.spectral_abscissa` call, same loop, same N, same process (the
-  paper's loop linearised under the eq. (19) PD and under the learned PD, tau = 0.2 s);
-* convergence in N: max G and G at a few times, N = 12 ... 64, with the closed-form layer bound
-  of :func:`~jaxdelay.stability.layer_lower_bound` beside it.
+On the paper's loop linearised under the eq. (19) PD and under the learned PD, tau = 0.2 s:
+
+* cost of one :func:`~jaxdelay.stability.fts` grid by the method of steps (default mesh, and
+  refined) on [0, 1] s and [0, 10] s against one :func:`~jaxdelay.stability.spectral_abscissa`
+  call (N = 24), same loop, same process; compile times beside;
+* convergence: G at a few times by the method of steps (default, refined) and by the Chebyshev
+  discretisation at N = 24, 48, 96.
 
 Writes ``benchmarks/results/fts.json`` and prints a table.
 
@@ -26,7 +28,7 @@ jax.config.update("jax_enable_x64", True)
 
 import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
-from _common import best_time  # noqa: E402
+from _common import best_time, timed  # noqa: E402
 
 import jaxdelay as jd  # noqa: E402
 import jaxdelay.stability as st  # noqa: E402
@@ -48,39 +50,49 @@ def main(argv=None):
         "learned PD": loop_matrices(plant, learned_pd(), q0),
     }
     R = st.state_weight(AMPLITUDE, BANDWIDTH)
+    steps, refined = st.MethodOfSteps(), st.MethodOfSteps().refined()
     rows, cost, conv = [], {}, {}
     for name, (A0, A1, _) in loops.items():
         A0, A1 = jnp.asarray(A0), jnp.asarray(A1)
-        for N in (16, 24):
-            f = jax.jit(lambda A0, A1, N=N: st.fts(A0, A1, tau, 1.0, 2.0, weight=R, N=N).margin)
-            a = jax.jit(partial(st.spectral_abscissa, N=N))
-            t_f = best_time(
-                lambda f=f, A0=A0, A1=A1: jax.block_until_ready(f(A0, A1)), args.repeats
-            )
-            t_a = best_time(
-                lambda a=a, A0=A0, A1=A1: jax.block_until_ready(a(A0, A1, tau)), args.repeats
-            )
-            cost[f"{name}, N={N}"] = {"fts_s": t_f, "abscissa_s": t_a, "ratio": t_f / t_a}
-            rows.append(
-                (
-                    f"cost {name}, N = {N}",
-                    f"fts {t_f * 1e3:.0f} ms, abscissa {t_a * 1e3:.0f} ms, ratio {t_f / t_a:.2f}",
+        a = jax.jit(partial(st.spectral_abscissa, N=24))
+        _, c_a = timed(lambda a=a, A0=A0, A1=A1: jax.block_until_ready(a(A0, A1, tau)))
+        t_a = best_time(
+            lambda a=a, A0=A0, A1=A1: jax.block_until_ready(a(A0, A1, tau)), args.repeats
+        )
+        for label, method in (("steps", steps), ("refined", refined)):
+            for t_max in (1.0, 10.0):
+
+                def f(A0, A1, method=method, t_max=t_max):
+                    return st.fts(A0, A1, tau, 1.0, 2.0, weight=R, t_max=t_max, method=method)
+
+                f = jax.jit(f)
+                run = lambda f=f, A0=A0, A1=A1: jax.block_until_ready(f(A0, A1).margin)  # noqa: E731
+                _, c_f = timed(run)
+                t_f = best_time(run, args.repeats)
+                key = f"{name}, {label}, t_max={t_max:g}"
+                cost[key] = {
+                    "fts_s": t_f, "fts_compile_s": c_f, "abscissa_s": t_a,
+                    "abscissa_compile_s": c_a, "ratio": t_f / t_a,
+                }  # fmt: skip
+                rows.append(
+                    (
+                        f"cost {key}",
+                        f"fts {t_f * 1e3:.0f} ms (compile {c_f:.1f} s), abscissa N=24 "
+                        f"{t_a * 1e3:.0f} ms (compile {c_a:.1f} s), ratio {t_f / t_a:.2f}",
+                    )
                 )
-            )
-        ts = np.array([1e-6, 1e-3, 0.1, 1.0])
-        lb = np.asarray(st.layer_lower_bound(A0, A1, tau, ts[:3], weight=R))
-        conv[name] = {"ts": ts.tolist(), "layer_lower_bound": lb.tolist()}
-        for N in (12, 16, 24, 32, 48, 64):
-            g = np.asarray(st.worst_case_growth(A0, A1, tau, ts, weight=R, N=N))
-            gmax = float(np.max(st.fts(A0, A1, tau, 1.0, 2.0, weight=R, N=N).growth))
-            conv[name][f"N={N}"] = {"G": g.tolist(), "max_G": gmax}
-            rows.append(
-                (
-                    f"convergence {name}, N = {N}",
-                    f"max G {gmax:.5g}; G(ts) " + ", ".join(f"{v:.5g}" for v in g),
-                )
-            )
-        rows.append((f"closed-form layer bound {name}", ", ".join(f"{v:.3g}" for v in lb)))
+        ts = np.array([1e-7, 1e-3, 0.1, 0.3, 0.5, 0.95])
+        conv[name] = {"ts": ts.tolist()}
+        for label, method in (
+            ("steps", steps),
+            ("refined", refined),
+            ("Chebyshev N=24", st.Chebyshev(24)),
+            ("Chebyshev N=48", st.Chebyshev(48)),
+            ("Chebyshev N=96", st.Chebyshev(96)),
+        ):
+            g = np.asarray(st.worst_case_growth(A0, A1, tau, ts, weight=R, method=method))
+            conv[name][label] = g.tolist()
+            rows.append((f"G {name}, {label}", ", ".join(f"{v:.7g}" for v in g)))
     for what, note in rows:
         print(f"{what:40s} {note}")
     out = Path(args.out)

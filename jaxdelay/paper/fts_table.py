@@ -23,7 +23,6 @@ from jaxdelay.stability import (
     MethodOfSteps,
     fts,
     horizon_from_growth,
-    layer_lower_bound,
     state_weight,
     theorem1,
 )
@@ -33,7 +32,6 @@ __all__ = [
     "LEARNED_PD",
     "PAIRS",
     "design_loops",
-    "horizon_upper_bound",
     "fts_comparison",
     "learned_pd",
     "loop_matrices",
@@ -70,14 +68,6 @@ def design_loops(design, gain_sets: dict) -> dict:
         lin = linearize(design.loop(gains))
         out[label] = (np.asarray(lin.A0), np.asarray(lin.A1), 0)
     return out
-
-
-def horizon_upper_bound(A0, A1, tau, weight, ratio) -> float:
-    """First ``t`` on a log grid where the closed-form layer bound on ``G`` reaches ``ratio``."""
-    ts = np.geomspace(1e-18, max(tau, 1e-18), 400)
-    lb = np.asarray(layer_lower_bound(A0, A1, tau, ts, weight=weight))
-    hit = np.nonzero(lb >= ratio)[0]
-    return float(ts[hit[0]]) if hit.size else float("inf")
 
 
 def fts_comparison(
