@@ -137,7 +137,10 @@ class DesignProblem(eqx.Module):
             raise ValueError(f"x0 must have shape ({2 * n},); got {x0.shape}")
         self.plant, self.reference = plant, reference
         self.tau = jnp.asarray(tau, float)
-        self.x0, self.terms = x0, terms
+        self.x0 = x0
+        self.terms = tuple(
+            t.at_delay(tau_value) if isinstance(t, AbstractLinearizationTerm) else t for t in terms
+        )
         self.t1, self.dt, self.N = t1, dt, check_chebyshev_degree("N", N)
         self.max_delay, self.method = max_delay, method
 

@@ -114,6 +114,11 @@ class AbstractSimulationTerm(AbstractTerm):
 class AbstractLinearizationTerm(AbstractTerm):
     """A term computed from the loop linearised at its equilibrium: ``term(lin, tau)``."""
 
+    def at_delay(self, tau: float):
+        """The term for a problem built at the (concrete) delay ``tau``: fixes whatever static
+        size depends on the delay (the default: nothing)."""
+        return self
+
     @abc.abstractmethod
     def __call__(self, lin: Linearization, tau: Array) -> Array:
         """The scalar term of the linear delay system (21) ``(lin.A0, lin.A1)`` at ``tau``."""
@@ -275,6 +280,15 @@ class FTSMargin(AbstractLinearizationTerm):
                 f"{type(method).__name__}"
             )
         self.method = method
+
+    def at_delay(self, tau: float):
+        """Fix the method of steps' segment count, ``ceil(horizon / tau)``, so that the term can
+        be evaluated under ``jit``/``vmap`` over the delay (delays below ``tau`` then cover less
+        than ``horizon``: give ``MethodOfSteps(segments=...)`` for those)."""
+        if isinstance(self.method, MethodOfSteps) and self.method.segments is None and tau > 0:
+            K = max(int(np.ceil(self.horizon / tau - 1e-9)), 1)
+            return dataclasses.replace(self, method=dataclasses.replace(self.method, segments=K))
+        return self
 
     def result(self, lin: Linearization, tau):
         """The full :class:`~jaxdelay.stability.FTSResult` on ``[0, horizon]``."""

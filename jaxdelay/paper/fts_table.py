@@ -77,7 +77,7 @@ def fts_comparison(
     *,
     pairs=PAIRS,
     method: MethodOfSteps | None = None,
-    t_max: float = 10.0,
+    t_max: float = 5.0,
     amplitude=AMPLITUDE,
 ) -> tuple[Table, Curves, list[str], dict]:
     """Theorem 1 vs exact FTS for ``loops = {label: (A0, A1, controller_states)}`` at ``tau``.

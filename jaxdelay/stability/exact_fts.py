@@ -49,7 +49,8 @@ Everything is traceable: ``jit``/``vmap`` over ``tau`` and the matrices (hence g
 ``grad`` of ``margin`` and ``horizon`` (piecewise-smooth: through the matrix exponentials and
 the symmetric eigenvalue problem; the horizon's derivative is that of the interpolated
 crossing). Under ``jit``/``vmap`` over ``tau`` the method of steps needs a static segment count
-(``MethodOfSteps(segments=K)``) and ``tau > 0``.
+(``MethodOfSteps(segments=K)``) and ``tau > 0``; where ``(K + 1) tau < t_max`` the horizon and
+the margin are NaN rather than computed on a shorter grid.
 """
 
 from __future__ import annotations
@@ -248,7 +249,8 @@ class FTSResult(eqx.Module):
         growth_worst: ``G(t_worst)``.
         phi_zero: ``(n,)`` the maximising initial function's value ``phi(0)``.
         phi_nodes: ``(P, n)`` its history on ``[-tau, 0)`` at the times ``s_nodes`` (``(P,)``,
-            ascending; repeated end points where the mesh runs outside the window). In M2,
+            ascending; a repeated time is a jump, or an end point where the mesh runs outside
+            the window: interpolate linearly between the nodes). In M2,
             ``phi(0)`` and the history are independent: the worst case has a jump at 0.
             Normalised so that ``||phi||^2 = 1``.
     """
@@ -350,9 +352,12 @@ def _fts(A0, A1, tau, alpha, beta, Lt, t_final, history_weight, t_max, method):
             A0, A1, tau, Lt, history_weight, t_max, method.n_times, method.N
         )
         ts, growth = grid.ts, grid.growth
+        covered = True
     else:
         grid = fundamental_gramian.growth_grid(A0, A1, tau, Lt, history_weight, t_max, method)
         ts, growth = grid.ts.reshape(-1), grid.growth.reshape(-1)
+        # with a traced tau the static segment count may fall short of t_max
+        covered = (method.segments + 1) * tau >= t_max * (1.0 - 1e-12)
     growth = jnp.maximum(growth, jnp.finfo(A0.dtype).tiny)
     log_g = jnp.log(growth)
     counted = jnp.where(ts <= t_max * (1 + 1e-12), log_g, -jnp.inf)
@@ -370,6 +375,10 @@ def _fts(A0, A1, tau, alpha, beta, Lt, t_final, history_weight, t_max, method):
         phi_zero, s_nodes, phi_nodes = fundamental_gramian.maximiser(
             grid, k, tau, history_weight, Lt
         )
+    # NaN (not a silently short horizon) where the grid does not reach t_max
+    horizon, horizon_sup, margin = (
+        jnp.where(covered, v, jnp.nan) for v in (horizon, horizon_sup, margin)
+    )
     return FTSResult(
         horizon=horizon,
         horizon_sup=horizon_sup,

@@ -319,7 +319,8 @@ def maximiser(grid: GrowthGrid, index, tau, history_weight, Lt) -> tuple[Array, 
 
     With ``y`` the top eigenvector of ``grid.gram`` and ``sigma^2 = G``: ``phi(0) = L^{-1} V^T y /
     sigma`` and ``phi(s) = (tau / kappa) L^{-1} Y(t - s - tau)^T y / sigma`` on ``[-tau, 0)``, at
-    the mesh nodes of the window (``s`` ascending; ``X = 0`` before ``t = 0``). ``||phi|| = 1``.
+    the mesh nodes of the window (``s`` ascending, non-strictly: a repeated ``s`` is a jump;
+    ``X = 0`` before ``t = 0``). ``||phi|| = 1``.
     """
     J, P = grid.growth.shape
     k, g = index // P, index % P
@@ -338,6 +339,9 @@ def maximiser(grid: GrowthGrid, index, tau, history_weight, Lt) -> tuple[Array, 
     prev_Y = jnp.where(k > 0, grid.Y[jnp.maximum(k - 1, 0)], 0.0)
     prev = jnp.where((gs >= g)[:, None, None], prev_Y[gs], prev_Y[g][None])
     s_prev = jnp.where(gs >= g, o - offsets[gs], 0.0)
-    Ys = jnp.concatenate([own, prev])
+    # u = k tau from the left: X is continuous there except at 0 (X(0-) = 0), so the history
+    # jumps at s = t - tau when t < tau; the node pair at that s keeps the jump
+    left = jnp.where(k > 0, grid.Y[k, 0], 0.0)[None]
+    Ys = jnp.concatenate([own, left, prev])
     phi = scale * jnp.einsum("ab,pcb,c->pa", Lt_inv, Ys, y)
-    return phi_zero, jnp.concatenate([s_own, s_prev]), phi
+    return phi_zero, jnp.concatenate([s_own, (o - tau)[None], s_prev]), phi
