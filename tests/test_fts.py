@@ -331,6 +331,8 @@ def test_state_weight_layout_and_errors():
         jax.jit(lambda t: fts(-jnp.eye(1), jnp.eye(1), t, 1.0, 2.0, t_max=1.0).margin)(0.5)
     with pytest.raises(ValueError, match="method"):
         fts(jnp.eye(2), jnp.eye(2), 0.1, 1.0, 2.0, method="steps")
+    with pytest.raises(ValueError, match="layer_levels"):
+        fts(1e25 * jnp.eye(1), jnp.eye(1), 0.1, 1.0, 2.0, t_max=0.2)
 
 
 def test_fts_hinge_is_the_negative_part_of_the_margin():

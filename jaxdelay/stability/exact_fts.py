@@ -215,6 +215,7 @@ def worst_case_growth(
             )
         K = int(np.ceil(float(np.max(t_value, initial=0.0)) / float(tau_value) - 1e-9))
         method = dataclasses.replace(method, segments=max(K, 1))
+    fundamental_gramian.check_scale(A0, A1, tau_value, method)
     return _steps_at(A0, A1, tau, ts, Lt, history_weight, method)
 
 
@@ -342,6 +343,8 @@ def fts(
                     "at most 400 (cost ~ segments^2): shorten t_max, or use Chebyshev()"
                 )
             method = dataclasses.replace(method, segments=max(K, 1))
+    if isinstance(method, MethodOfSteps):
+        fundamental_gramian.check_scale(A0, A1, tau_value, method)
     return _fts(A0, A1, tau, alpha, beta, Lt, t_final, history_weight, t_max, method)
 
 

@@ -47,7 +47,7 @@ from jax import Array
 
 from jaxdelay.validate import concrete_value
 
-__all__ = ["MethodOfSteps", "GrowthGrid", "growth_grid", "growth_at"]
+__all__ = ["GrowthGrid", "MethodOfSteps", "check_scale", "growth_at", "growth_grid", "maximiser"]
 
 #: the Taylor series of ``e^{M delta}`` starts ``TAYLOR_MARGIN`` halvings below the finest mesh
 #: offset, so that ``||M delta||_1 <= 1`` for ``||A0|| + ||A1|| <= 2^TAYLOR_MARGIN / offset``
@@ -103,6 +103,23 @@ class MethodOfSteps(eqx.Module):
         """Twice the uniform steps and two more Gauss points (the refinement check)."""
         return MethodOfSteps(
             2 * self.steps_per_delay, self.layer_levels, self.gauss_points + 2, self.segments
+        )
+
+
+def check_scale(A0, A1, tau, method: MethodOfSteps) -> None:
+    """Refuse (when the values are known) systems too stiff for the Taylor start of the ladders:
+    ``(||A0||_1 + ||A1||_1) tau 2^-total_levels <= 1``."""
+    values = [concrete_value(v) for v in (A0, A1, tau)]
+    if any(v is None for v in values):
+        return
+    a0, a1, t = values
+    norm = np.abs(a0).sum(axis=0).max() + np.abs(a1).sum(axis=0).max()
+    limit = 2.0**method.total_levels / max(float(t), 1e-300)
+    if not norm <= limit:
+        raise ValueError(
+            f"||A0||_1 + ||A1||_1 = {norm:.3g} 1/s exceeds {limit:.3g} 1/s, the range of "
+            f"MethodOfSteps(layer_levels={method.layer_levels}) at tau = {float(t)} s: raise "
+            "layer_levels"
         )
 
 
