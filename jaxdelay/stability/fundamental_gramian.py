@@ -109,7 +109,7 @@ class MethodOfSteps(eqx.Module):
 def check_scale(A0, A1, tau, method: MethodOfSteps) -> None:
     """Refuse (when the values are known) systems too stiff for the Taylor start of the ladders:
     ``(||A0||_1 + ||A1||_1) tau 2^-total_levels <= 1``."""
-    values = [concrete_value(v) for v in (A0, A1, tau)]
+    values = [None if v is None else concrete_value(v) for v in (A0, A1, tau)]
     if any(v is None for v in values):
         return
     a0, a1, t = values
