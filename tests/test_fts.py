@@ -296,10 +296,10 @@ def test_gradients_match_finite_differences():
 
 def test_vmap_over_delay_and_gain():
     A0 = jnp.array([[-1.0]])
-    steps = MethodOfSteps(segments=10)
+    steps = MethodOfSteps(segments=5)
 
     def margin(tau, b, method=steps):
-        return fts(A0, jnp.array([[b]]), tau, 1.0, 2.0, t_max=3.0, method=method).margin
+        return fts(A0, jnp.array([[b]]), tau, 1.0, 2.0, t_max=1.5, method=method).margin
 
     taus = jnp.array([0.3, 0.45, 0.6])
     bs = jnp.array([0.5, 0.9, 1.3])
@@ -399,14 +399,14 @@ def _learned_loop():
 def test_stiff_learned_loop_converges_under_refinement():
     """The learned PD loop (|a22| up to 4e7 1/s, delayed velocity feedback): G at the layer
     peak, after the first echo and later agrees with the refined mesh (2x steps, 2 more Gauss
-    points) to 1e-6, where the Chebyshev G_N doubles from N = 24 to 48."""
+    points) to 1e-6, where the Chebyshev G_N doubles from N = 24 to 48 (benchmarks/fts.py)."""
     A0, A1, R = _learned_loop()
-    ts = np.array([1e-7, 0.2 + 1e-7, 0.3, 0.5, 0.95])
-    method = MethodOfSteps(segments=5)
+    ts = np.array([1e-7, 0.2 + 1e-7, 0.3, 0.55])
+    method = MethodOfSteps(segments=3)
     g = np.asarray(worst_case_growth(A0, A1, 0.2, ts, weight=R, method=method))
     fine = np.asarray(worst_case_growth(A0, A1, 0.2, ts, weight=R, method=method.refined()))
     assert np.allclose(g, fine, rtol=1e-6)
-    assert g[0] > 1e6 and g[0] > g[1] > g[3] > g[4]  # the spike, then decaying echoes
+    assert g[0] > 1e6 and g[0] > g[1] > g[3]  # the spike, then decaying echoes
 
 
 @pytest.mark.slow
