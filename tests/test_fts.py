@@ -465,3 +465,5 @@ def test_traced_delay_with_too_few_segments_is_nan_not_a_short_grid():
     method = MethodOfSteps(segments=2)
     margin = jax.jit(lambda t: fts(A0, A1, t, 1.0, 2.0, t_max=1.0, method=method).margin)
     assert np.isfinite(margin(0.4)) and np.isnan(margin(0.2))  # 3 x 0.2 < 1
+    g = worst_case_growth(A0, A1, 0.2, [0.5, 0.7], method=method)
+    assert np.isfinite(g[0]) and np.isnan(g[1])

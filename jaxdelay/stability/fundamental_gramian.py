@@ -295,7 +295,8 @@ def growth_grid(A0, A1, tau, Lt, history_weight, t_max, method: MethodOfSteps) -
 
 
 def growth_at(A0, A1, tau, ts, Lt, history_weight, method: MethodOfSteps) -> Array:
-    """``G`` at arbitrary times ``ts`` (``(T,)``, ``0 <= t``, ``tau > 0``), as on the grid.
+    """``G`` at arbitrary times ``ts`` (``(T,)``, ``0 <= t``, ``tau > 0``), as on the grid; NaN
+    at times the ``segments`` do not reach (``t >= (K + 1) tau``).
 
     The mesh interval holding ``t`` is split at ``t``; the two parts get Gauss nodes of their
     own, everything else is the grid's. Each time costs ``2 p + 1`` ladders.
@@ -326,7 +327,8 @@ def growth_at(A0, A1, tau, ts, Lt, history_weight, method: MethodOfSteps) -> Arr
         km1 = jnp.maximum(k - 1, 0)
         prev = jnp.sum(jnp.where(after, mesh.parts[km1], 0.0), axis=0) + right[km1]
         window = own + jnp.where(k > 0, prev, 0.0)
-        return jnp.linalg.eigvalsh(_gram(mesh, Z_o[k], window, tau, history_weight))[-1]
+        g_t = jnp.linalg.eigvalsh(_gram(mesh, Z_o[k], window, tau, history_weight))[-1]
+        return jnp.where(t < (K + 1) * tau, g_t, jnp.nan)  # beyond the segments: NaN
 
     return jax.vmap(one)(jnp.asarray(ts, A0.dtype))
 
