@@ -164,6 +164,24 @@ def _method(method):
     return method
 
 
+def _with_segments(method: MethodOfSteps, tau_value, t_end) -> MethodOfSteps:
+    """``method`` with ``segments = ceil(t_end / tau)`` filled in (needs a concrete ``tau``)."""
+    if method.segments is not None:
+        return method
+    if tau_value is None or t_end is None:
+        raise ValueError(
+            "tau (or the times) are traced (jit/vmap): pass method=MethodOfSteps(segments=K) "
+            "with a static K >= t_max / tau"
+        )
+    K = int(np.ceil(float(t_end) / float(tau_value) - 1e-9))
+    if K > 400:
+        raise ValueError(
+            f"t_max / tau = {float(t_end) / float(tau_value):.1f} delays; MethodOfSteps covers "
+            "at most 400 (cost ~ segments^2): shorten t_max, or use Chebyshev()"
+        )
+    return dataclasses.replace(method, segments=max(K, 1))
+
+
 def _ode_growth(A0, A1, ts, Lt) -> Array:
     """``tau = 0``: ``||L e^{(A0 + A1) t} L^{-1}||_2^2`` at ``ts``."""
     Lt_inv = jnp.linalg.inv(Lt)
@@ -207,14 +225,8 @@ def worst_case_growth(
         return _chebyshev_at(A0, A1, tau, ts, Lt, history_weight, method.N)
     if tau_value is not None and float(tau_value) == 0.0:
         return _ode_at(A0, A1, ts, Lt)
-    if method.segments is None:
-        if t_value is None or tau_value is None:
-            raise ValueError(
-                "tau or ts are traced (jit/vmap): pass method=MethodOfSteps(segments=K) with a "
-                "static K >= max(ts) / tau"
-            )
-        K = int(np.ceil(float(np.max(t_value, initial=0.0)) / float(tau_value) - 1e-9))
-        method = dataclasses.replace(method, segments=max(K, 1))
+    t_end = None if t_value is None else np.max(t_value, initial=0.0)
+    method = _with_segments(method, tau_value, t_end)
     fundamental_gramian.check_scale(A0, A1, tau_value, method)
     return _steps_at(A0, A1, tau, ts, Lt, history_weight, method)
 
@@ -330,21 +342,9 @@ def fts(
     if isinstance(method, MethodOfSteps):
         if tau_value is not None and float(tau_value) == 0.0:
             method = Chebyshev()  # tau = 0: its ODE branch is the closed form
-        elif method.segments is None:
-            if tau_value is None:
-                raise ValueError(
-                    "tau is traced (jit/vmap): pass method=MethodOfSteps(segments=K) with a "
-                    "static K >= t_max / tau"
-                )
-            K = int(np.ceil(t_max / float(tau_value) - 1e-9))
-            if K > 400:
-                raise ValueError(
-                    f"t_max / tau = {t_max / float(tau_value):.1f} delays; MethodOfSteps covers "
-                    "at most 400 (cost ~ segments^2): shorten t_max, or use Chebyshev()"
-                )
-            method = dataclasses.replace(method, segments=max(K, 1))
-    if isinstance(method, MethodOfSteps):
-        fundamental_gramian.check_scale(A0, A1, tau_value, method)
+        else:
+            method = _with_segments(method, tau_value, t_max)
+            fundamental_gramian.check_scale(A0, A1, tau_value, method)
     return _fts(A0, A1, tau, alpha, beta, Lt, t_final, history_weight, t_max, method)
 
 

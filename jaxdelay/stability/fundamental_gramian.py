@@ -182,22 +182,10 @@ class GrowthGrid(eqx.Module):
     Y: Array
 
 
-def _segment_count(method: MethodOfSteps, tau, t_max) -> int:
-    if method.segments is not None:
-        return method.segments
-    tau_value, t_value = concrete_value(tau), concrete_value(t_max)
-    if tau_value is None or t_value is None:
-        raise ValueError(
-            "tau (or the times) are traced (jit/vmap): pass MethodOfSteps(segments=K) with a "
-            "static K >= t_max / tau for the fundamental-matrix growth"
-        )
-    K = int(np.ceil(float(np.max(t_value)) / float(tau_value) - 1e-9))
-    if K > 400:
-        raise ValueError(
-            f"t_max / tau = {float(np.max(t_value)) / float(tau_value):.1f} delays; at most 400 "
-            "are supported (cost ~ segments^2): shorten t_max or pass segments"
-        )
-    return max(K, 1)
+def _segment_count(method: MethodOfSteps) -> int:
+    if method.segments is None:  # the public functions fill it in (jaxdelay.stability.fts)
+        raise ValueError("MethodOfSteps.segments must be set here")
+    return method.segments
 
 
 def _segment_starts(E_tau: Array) -> Array:
@@ -276,7 +264,7 @@ def _gram(mesh: _Mesh, Z_t: Array, window: Array, tau, history_weight) -> Array:
 
 def growth_grid(A0, A1, tau, Lt, history_weight, t_max, method: MethodOfSteps) -> GrowthGrid:
     """``G`` on the mesh grid of ``[0, (K + 1) tau)`` (``tau > 0``); see the module docstring."""
-    J = _segment_count(method, tau, t_max) + 1
+    J = _segment_count(method) + 1
     mesh = _mesh(A0, A1, tau, Lt, J, method)
     parts = mesh.parts
     cumulative = jnp.cumsum(parts, axis=1) - parts  # over [k tau, k tau + o_g]
@@ -301,7 +289,7 @@ def growth_at(A0, A1, tau, ts, Lt, history_weight, method: MethodOfSteps) -> Arr
     The mesh interval holding ``t`` is split at ``t``; the two parts get Gauss nodes of their
     own, everything else is the grid's. Each time costs ``2 p + 1`` ladders.
     """
-    K = _segment_count(method, tau, ts)
+    K = _segment_count(method)
     mesh = _mesh(A0, A1, tau, Lt, K + 1, method)
     total, p = method.total_levels, method.gauss_points
     x, wq = mesh.nodes, mesh.node_weights
