@@ -55,6 +55,7 @@ from jaxdelay.validate import (
     check_chebyshev_degree,
     check_delay,
     check_positive,
+    check_static_float,
     concrete_value,
     is_concrete,
 )
@@ -217,8 +218,8 @@ class DesignProblem(eqx.Module):
         :class:`UserWarning` names the residual when the equilibrium's Newton did not converge
         (when the result is concrete, i.e. not under ``jit``/``vmap``).
         """
-        if dt is not None:
-            dt = float(check_positive("dt", dt, shape=()))
+        if dt is not None:  # a Python float: static in the compiled call (a new dt compiles anew)
+            dt = check_static_float("dt", dt, positive=True)
         metrics, converged, residual = _metrics_jit(self._checked(), controller, dt, trajectory)
         if is_concrete(converged) and not bool(converged):
             warnings.warn(
