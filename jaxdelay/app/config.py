@@ -186,7 +186,8 @@ class OptimizeConfig:
         _default_of(learn_scan, "learning_rate"), "adam learning rate (log-gains)", positive=True
     )
     b1: float = _key(
-        _default_of(minimize, "b1"), "adam momentum (first-moment decay; 0.5 halves the steps)",
+        _default_of(minimize, "b1"),
+        "adam momentum (first-moment decay; 0.5 halves the steps)",
         lo=0.0,
     )
     patience: int = _key(15, "early stop after this many steps without progress", lo=1)

@@ -11,7 +11,7 @@ gives a controller-shaped gradient); terms of weight 0 are not computed.
 :meth:`~DesignProblem.loss`, :meth:`~DesignProblem.term_values` and
 :meth:`~DesignProblem.metrics` each run as one compiled program (module-level ``eqx.filter_jit``
 functions of the problem and the controller): a first call compiles one program (a user's eager
-``jax.grad(problem.loss)`` two or three: the linearised forward and its transpose), not one per
+``jax.grad(problem.loss)`` two: the linearised forward and its transpose), not one per
 primitive, and a new problem or controller of the same structure (another delay, other gains)
 reuses it. The checks that need values are made on the host before the compiled call (the delay
 against ``max_delay``) or after it (the warning when the linearisation's Newton did not converge).

@@ -189,11 +189,11 @@ def _result(best, losses, best_loss, stopped, skipped, seconds) -> OptimizeResul
 def _chain(optimizer, learning_rate, b1, clip_norm):
     """Gradient clipping to global norm ``clip_norm``, then ``optimizer`` (default adam)."""
     if optimizer is None:
-        return _default_chain(float(learning_rate), check_b1(b1), float(clip_norm))
+        return _default_chain(float(learning_rate), _check_b1(b1), float(clip_norm))
     return optax.chain(optax.clip_by_global_norm(clip_norm), optimizer)
 
 
-def check_b1(b1) -> float:
+def _check_b1(b1) -> float:
     """adam's first-moment decay: a number in [0, 1)."""
     b1 = check_static_float("b1", b1)
     if not 0.0 <= b1 < 1.0:
