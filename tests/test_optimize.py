@@ -71,6 +71,7 @@ def test_a_second_run_of_a_module_loss_reuses_the_compiled_step():
     kw = dict(learning_rate=0.05, max_steps=1000, patience=50, rtol=1e-6, progress=False)
     first = minimize(_Shifted(jnp.asarray([2.0, 0.5])), {"x": jnp.ones(2)}, **kw)
     traced = len(TRACES)
+    assert traced == 1 and first.steps > 100  # traced once, not once per step
     second = minimize(_Shifted(jnp.asarray([3.0, 0.25])), {"x": jnp.ones(2)}, **kw)
     assert len(TRACES) == traced  # the new target is an argument of the same program
     np.testing.assert_allclose(first.params["x"], [2.0, 0.5], rtol=1e-2)
