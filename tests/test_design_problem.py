@@ -17,7 +17,7 @@ from jaxdelay.control import (
     GravityCompensation,
 )
 from jaxdelay.reference import JointStep
-from jaxdelay.stability import state_weight
+from jaxdelay.stability import Chebyshev, state_weight
 
 
 @pytest.fixture(scope="module")
@@ -30,7 +30,8 @@ REF = JointStep([0.0], [0.01], 0.1)
 # The dict-based PDDesign.loss of jaxdelay 0.1.0 (commit 8ecf3a3, before this layer replaced
 # it), one term at a time, at Kp = 2, Kv = 0.01 on the slide: pd_design(plant, REF, 0.05, 1.0,
 # 2e-3, 0.01, x0=0, weights={term: 1}, u_scale=0.3, u_max=0.005, abscissa_target=50,
-# t_final=1e-3, alpha=1, beta=3, fts_target=0.5, N=12).
+# t_final=1e-3, alpha=1, beta=3, fts_target=0.5, N=12); its fts term was the Chebyshev
+# discretisation at N = 12 on 51 times.
 OLD_LOSS = {
     "tracking": 0.22490819893289335,
     "effort": 0.0011955600656480354,
@@ -48,7 +49,9 @@ def _terms():
         "voltage": jdd.VoltageExcess(0.005),
         "abscissa": jdd.AbscissaHinge(50.0, N=12),
         "theorem1": jdd.Theorem1Margin(1.0, 3.0, 1e-3),
-        "fts": jdd.FTSMargin(1.0, 3.0, 0.5, state_weight(jnp.asarray([0.01]), 10.0), N=12),
+        "fts": jdd.FTSMargin(
+            1.0, 3.0, 0.5, state_weight(jnp.asarray([0.01]), 10.0), method=Chebyshev(12, 51)
+        ),
     }
 
 
@@ -185,7 +188,7 @@ def test_leaves_and_derivative_time_are_inverse_maps():
         (lambda: jdd.AbscissaHinge(N=3), r"AbscissaHinge.N must be in \[4, 200\] \(an integer\)"),
         (lambda: jdd.Theorem1Margin(beta=0.0), "Theorem1Margin.beta"),
         (lambda: jdd.FTSMargin(horizon=-1.0), "FTSMargin.horizon"),
-        (lambda: jdd.FTSMargin(n_times=1), "FTSMargin.n_times"),
+        (lambda: jdd.FTSMargin(method="steps"), "FTSMargin.method"),
     ],
 )
 def test_bad_parametrization_or_term_names_the_parameter(make, match):
@@ -216,3 +219,46 @@ def test_bad_problem_input_names_the_parameter(slide, kwargs, match):
     problem = jdd.DesignProblem(slide, REF, 0.05, 1.0, 4e-3, (jdd.Tracking(0.01),))
     with pytest.raises(ValueError, match="controller must be"):
         jdd.learn(problem, {"Kp": 1.0, "Kv": 1.0}, progress=False)
+
+
+class _CountingTracking(jdd.Tracking):
+    """Tracking that counts how often it is traced (a Python side effect runs only then)."""
+
+    def per_joint(self, sim):
+        _TRACES.append(1)
+        return super().per_joint(sim)
+
+
+_TRACES = []
+
+
+def test_the_loss_compiles_once_per_structure(slide):
+    # the loss is one jitted program of (problem, controller): new gains, a new delay (a leaf)
+    # and a new problem object of the same structure reuse it; the value is that of the term on
+    # a direct simulation
+    problem = jdd.DesignProblem(
+        slide, REF, 0.05, 0.5, 5e-3, (_CountingTracking(0.01),), x0=jnp.zeros(2), max_delay=0.1
+    )
+    first = problem.loss(DelayedPD([2.0], [0.01]))
+    traced = len(_TRACES)
+    other = DelayedPD([3.0], [0.02])
+    again = problem.with_delay(0.08)
+    loss = again.loss(other)
+    rebuilt = jdd.DesignProblem(
+        slide, REF, 0.05, 0.5, 5e-3, (_CountingTracking(0.01),), x0=jnp.zeros(2), max_delay=0.1
+    )
+    np.testing.assert_array_equal(rebuilt.loss(DelayedPD([2.0], [0.01])), first)
+    assert len(_TRACES) == traced
+    direct = jnp.mean(jdd.tracking_error(again.simulate(other), 0.01))
+    np.testing.assert_allclose(loss, direct, rtol=1e-12)
+    assert abs(float(loss) - float(first)) > 1e-3 * float(first)  # not the first call's value
+
+
+def test_a_delay_beyond_max_delay_is_refused_before_the_compiled_call(slide):
+    problem = jdd.DesignProblem(slide, REF, 0.05, 0.5, 5e-3, (jdd.Tracking(0.01),), max_delay=0.1)
+    pd = DelayedPD([2.0], [0.01])
+    for call in (problem.with_delay(0.2).loss, problem.with_delay(0.2).metrics):
+        with pytest.raises(ValueError, match=r"tau = 0.2 exceeds the problem's max_delay = 0.1"):
+            call(pd)
+    with pytest.raises(ValueError, match="tau must be >= 0"):
+        problem.with_delay(-0.01).loss(pd)

@@ -51,7 +51,7 @@ TERMS = {
     "abscissa": lambda o, amp: AbscissaHinge(o.abscissa_target, o.abscissa, o.N),
     "theorem1": lambda o, amp: Theorem1Margin(o.alpha, o.beta, o.t_final, o.theorem1),
     "fts": lambda o, amp: FTSMargin(
-        o.alpha, o.beta, o.fts_target, state_weight(jnp.asarray(amp), FTS_BANDWIDTH), o.fts, o.N
+        o.alpha, o.beta, o.fts_target, state_weight(jnp.asarray(amp), FTS_BANDWIDTH), o.fts
     ),
 }
 
@@ -116,6 +116,7 @@ def learn_stage(run: RunDir, problem: Problem, design: DesignProblem, formula: D
             problem.start_gains(formula),
             parametrization_from_name(o.parametrization),
             learning_rate=o.learning_rate,
+            b1=o.b1,
             max_steps=o.steps,
             patience=o.patience,
             rtol=o.rtol,
