@@ -34,9 +34,9 @@ the solution's dense output. The history therefore reaches back to ``t0`` whatev
 steps per delay (a ring buffer of the last steps, as this solver had before, overflows at tight
 tolerances: over 3000 steps fall in one delay of the paper's PD loop at rtol 1e-9), and memory is
 bounded by ``max_steps``. The step holding each delayed time is found by a binary search of the
-step start times, for all stages of a step at once. Inside the checkpointed loop the record's
-arrays are write-once buffers (step ``i`` is written when accepted and read only by later
-steps), so reverse mode keeps them once instead of in every checkpoint.
+step start times (one search for stage 0, one for the five later stages). Inside the checkpointed
+loop the record's arrays are write-once buffers (step ``i`` is written when accepted and read
+only by later steps), so reverse mode keeps them once instead of in every checkpoint.
 """
 
 from __future__ import annotations
