@@ -90,7 +90,7 @@ def _count_at_or_below(sorted_values: jax.Array, s) -> jax.Array:
 
     Written out instead of ``jnp.searchsorted``: with its NaN-aware total-order comparison,
     unrolled, the adaptive solve's own part (measured with a linear vector field) took 3.5 s of
-    CPU time to compile, 2.1 s with this loop; the solve did not get slower. No NaN reaches
+    CPU time to compile, 2.1 s with this loop, and the solve was not slower. No NaN reaches
     here: unused entries are ``inf`` and the query times are finite.
     """
     size = sorted_values.shape[0]
