@@ -124,7 +124,6 @@ def simulate(
     saveat=None,
     max_delay: float | None = None,
     max_steps: int = 4096,
-    history_steps: int = 1024,
     divergence_bound: float | None = DIVERGENCE_BOUND,
 ) -> Simulation:
     """Simulate the delayed closed loop from t = 0 to ``t1`` with a constant history.
@@ -147,8 +146,8 @@ def simulate(
         saveat: adaptive steps: ``(K,)`` output times in ``[0, t1]``; default: the steps taken
             (padded to ``max_steps + 1`` by repeating the final point).
         max_delay: static bound on a traced tau for fixed steps (see :func:`jaxdelay.solve_dde`).
-        max_steps, history_steps: adaptive steps: bounds on step attempts and on the stored
-            history (see :func:`jaxdelay.solve_dde`).
+        max_steps: adaptive steps: bound on step attempts; it also sizes the stored history
+            (see :func:`jaxdelay.solve_dde`): raise it for tight tolerances.
         divergence_bound: a state component beyond it flags the run as diverged
             (``RESULTS.BOUND_EXCEEDED``; default :data:`DIVERGENCE_BOUND`; ``None``: off).
 
@@ -177,7 +176,6 @@ def simulate(
             saveat=saveat,
             jump_times=reference.jump_times(),
             max_steps=max_steps,
-            history_steps=history_steps,
             max_delay=max_delay,
             divergence_bound=divergence_bound,
         )

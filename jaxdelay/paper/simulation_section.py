@@ -77,7 +77,7 @@ def simulation_section(
             grid = jnp.linspace(0.0, t1, round(t1 / dt) + 1)
             sim = simulate(
                 plant, ctrl, ref, delay, t1, x0=start, rtol=tol, atol=1e-3 * tol, saveat=grid,
-                max_steps=16384, history_steps=4096,
+                max_steps=16384,
             )  # fmt: skip
             how = f"Rodas4 rtol {tol:g}"
         sim = sim.raise_if_failed()

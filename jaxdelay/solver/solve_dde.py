@@ -378,7 +378,6 @@ def solve_dde(
     saveat=None,
     jump_times=(),
     max_steps: int = 4096,
-    history_steps: int | None = None,
     dt0: float | None = None,
     t0: float = 0.0,
     max_delay: float | None = None,
@@ -426,8 +425,6 @@ def solve_dde(
         max_steps: adaptive steps: bound on step attempts (static); it sizes the output,
             which is also the delayed state's history (every accepted step is kept, so no
             number of steps per delay is too many).
-        history_steps: ignored; accepted so that calls written for the former ring-buffer
-            history (which kept only the last ``history_steps`` steps) still run.
         dt0: adaptive steps: first step size; default from Hairer & Wanner's heuristic.
         t0: initial time (static Python float).
         max_delay: static Python float ``>= tau``; fixes the history buffer size
