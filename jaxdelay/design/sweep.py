@@ -21,6 +21,7 @@ dicts of metrics, gains as dicts).
 from __future__ import annotations
 
 import collections
+import dataclasses
 
 import equinox as eqx
 import jax
@@ -42,7 +43,8 @@ from jaxdelay.design.problem import DesignProblem
 from jaxdelay.optimize import ScanResult
 from jaxdelay.stability import critical_delay, spectral_abscissa
 from jaxdelay.stability.charts import GainChart
-from jaxdelay.validate import check_delay, check_grid
+from jaxdelay.stability.spectrum import one_lapack_thread
+from jaxdelay.validate import check_chebyshev_degree, check_delay, check_grid
 
 __all__ = [
     "DelaySweep",
@@ -112,15 +114,19 @@ def batched(fn, sharding: NamedSharding | None):
     (``jax.shard_map``, no collectives).
 
     On several CPU devices each device runs its slice one item at a time (``lax.map``): XLA:CPU's
-    batched LAPACK eigenvalue kernel (behind the spectrum) splits a batch over the intra-op
-    thread pool and blocks its caller until the chunks finish, and with as many devices as pool
-    threads every thread can end up waiting (a deadlock; ``tests/test_sharded_sweep.py``). A
-    batch of one runs inline. On a CPU the vmapped and the looped slice cost about the same.
+    batched LAPACK kernels (the eigenvalues behind the spectrum, and the LU of the implicit
+    steps) split a batch over the intra-op thread pool and block their caller until the chunks
+    finish, and with as many devices as pool threads every thread can end up waiting (a
+    deadlock; ``tests/test_sharded_sweep.py``). A batch of one runs inline. On one device the
+    slice is vmapped: the eigenvalue solve is looped anyway
+    (:func:`jaxdelay.stability.spectrum.eigvals_one_at_a_time`), and the batched simulation
+    costs several times less per item than a loop of single ones (``benchmarks/design.py``).
     """
     if sharding is None:
         return jax.vmap(fn)
-    on_cpu = all(d.platform == "cpu" for d in sharding.mesh.devices.flat)
-    mapped = (lambda x: jax.lax.map(fn, x)) if on_cpu else jax.vmap(fn)
+    devices = sharding.mesh.devices
+    several_cpus = devices.size > 1 and all(d.platform == "cpu" for d in devices.flat)
+    mapped = (lambda x: jax.lax.map(fn, x)) if several_cpus else jax.vmap(fn)
     spec = sharding.spec
     return jax.shard_map(mapped, mesh=sharding.mesh, in_specs=spec, out_specs=spec, check_vma=False)
 
@@ -154,13 +160,18 @@ def _delay_metrics(problem, controller, taus, dt, sharding):
     return batched(lambda tau: problem.with_delay(tau).metrics(controller, dt), sharding)(taus)
 
 
-def delay_sweep(problem, controller, taus, *, dt=None, shard: bool = True):
+def delay_sweep(problem, controller, taus, *, dt=None, N: int | None = None, shard: bool = True):
     """Every metric of :meth:`DesignProblem.metrics` at every delay, in one jitted, vmapped call.
 
     Args:
         problem: the problem (its own ``tau`` is ignored; the history buffer is sized for
             ``max(taus)``).  controller: the controller (deprecated: a PDDesign and gains).
         taus: ``(T,)`` delays [s] >= 0.  dt: simulation step (default the problem's).
+        N: Chebyshev degree (>= 4) of the abscissa; default the problem's ``N``. The
+            eigenvalue solve of size ``n (N + 1)`` is most of a sweep's time at the default
+            24; a smaller ``N`` is exact (every candidate is Newton-polished on the
+            characteristic equation) as long as it resolves the rightmost roots,
+            ``|s tau| <~ 0.8 N`` (:mod:`jaxdelay.stability.spectrum`): compare two ``N``.
         shard: split the delays over all devices (:func:`batch_sharding`).
 
     Returns:
@@ -171,9 +182,12 @@ def delay_sweep(problem, controller, taus, *, dt=None, shard: bool = True):
     problem, controller, legacy = _typed(problem, controller)
     t = _check_taus(taus)
     problem = problem.with_max_delay(float(t.max()))
+    if N is not None:
+        problem = dataclasses.replace(problem, N=check_chebyshev_degree("N", N))
     sharding = batch_sharding() if shard else None
     placed, size = shard_batch(t, sharding)
-    metrics = to_host(_delay_metrics(problem, controller, placed, dt, sharding), size)
+    with one_lapack_thread():
+        metrics = to_host(_delay_metrics(problem, controller, placed, dt, sharding), size)
     return {"tau": t, **metrics.to_dict()} if legacy else DelaySweep(t, metrics)
 
 
@@ -213,7 +227,8 @@ def critical_delays(problem, controllers) -> np.ndarray:
     if not controllers or not all(isinstance(c, AbstractController) for c in controllers):
         raise ValueError("controllers must be a non-empty sequence of controllers")
     placed, size = shard_batch(_stack(controllers), None)
-    return np.asarray(_critical_delays(problem, placed))[:size]
+    with one_lapack_thread():
+        return np.asarray(_critical_delays(problem, placed))[:size]
 
 
 @eqx.filter_jit
@@ -323,5 +338,6 @@ def gain_map(problem, *args, tau=None, unit=None) -> GainChart:
     unit = problem.plant.motors.back_emf_gain() if unit is None else jnp.asarray(unit, float)
     unit = jnp.broadcast_to(unit, (problem.n,))
     tau = problem.tau if tau is None else check_delay("tau", tau)
-    abscissa = _gain_abscissa(problem, controller, unit, kp, kv, tau)
+    with one_lapack_thread():
+        abscissa = jax.block_until_ready(_gain_abscissa(problem, controller, unit, kp, kv, tau))
     return GainChart(kp, kv, abscissa, tau, problem.N)

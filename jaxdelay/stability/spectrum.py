@@ -57,6 +57,7 @@ system.
 
 from __future__ import annotations
 
+import contextlib
 from functools import partial
 
 import equinox as eqx
@@ -70,6 +71,8 @@ from jaxdelay.validate import check_chebyshev_degree, check_delay, check_int, ch
 __all__ = [
     "RootsResult",
     "chebyshev_nodes",
+    "eigvals_one_at_a_time",
+    "one_lapack_thread",
     "characteristic_matrix",
     "generator_matrix",
     "generator_eigenvalues",
@@ -125,6 +128,49 @@ def generator_matrix(A0: Array, A1: Array, tau: Array, N: int = DEFAULT_N) -> Ar
     return G.at[:n, :].set(top)
 
 
+@contextlib.contextmanager
+def one_lapack_thread():
+    """Run the enclosed (blocking) computation with one BLAS/LAPACK thread.
+
+    JAX's CPU eigenvalue solver calls the OpenBLAS bundled with SciPy/NumPy, which by default
+    starts one thread per core for a ``geev`` of the generator's size. On a machine whose cores
+    are already busy those threads wait on each other: the ``n (N + 1) = 250`` solve of the paper
+    robot took 0.2-1 s wall instead of 0.02-0.05 s with one thread (``benchmarks/design.py``).
+    Uses ``threadpoolctl`` (a no-op without it); the limit is process-wide while it lasts, so
+    wrap only calls that block until their result is on the host.
+    """
+    try:
+        from threadpoolctl import threadpool_limits
+    except ImportError:  # pragma: no cover - threadpoolctl is a dependency; be lenient
+        yield
+        return
+    with threadpool_limits(1, user_api="blas"):
+        yield
+
+
+@jax.custom_batching.custom_vmap
+def eigvals_one_at_a_time(M: Array) -> Array:
+    """``jnp.linalg.eig(M)[0]``; under ``vmap``, one matrix at a time (``lax.map``).
+
+    XLA:CPU's batched LAPACK ``geev`` kernel splits a batch over the intra-op thread pool and
+    blocks its caller until the chunks finish, which can deadlock when every pool thread is a
+    caller (several CPU devices, ``tests/test_sharded_sweep.py``); a batch of one runs inline.
+    Looping costs the same as the batched kernel (the work is one ``geev`` per matrix either
+    way; ``benchmarks/design.py``), and lets the rest of a vmapped sweep (the simulation) stay
+    batched. Not differentiable (the roots get their derivatives from the characteristic
+    equation, see :func:`rightmost_roots_info`).
+    """
+    return jnp.linalg.eig(M)[0]
+
+
+@eigvals_one_at_a_time.def_vmap
+def _eigvals_vmap(axis_size, in_batched, M):
+    (batched,) = in_batched
+    if not batched:
+        return eigvals_one_at_a_time(M), False
+    return jax.lax.map(eigvals_one_at_a_time, M), True
+
+
 def generator_eigenvalues(A0: Array, A1: Array, tau: Array, N: int = DEFAULT_N) -> Array:
     """Candidate roots ``s`` (complex, ``(n (N + 1),)``, unsorted) from the discretised generator.
 
@@ -133,7 +179,7 @@ def generator_eigenvalues(A0: Array, A1: Array, tau: Array, N: int = DEFAULT_N) 
     n = A0.shape[0]
     pos = tau > 0
     tau_safe = jnp.where(pos, tau, 1.0)
-    ev = jnp.linalg.eig(generator_matrix(A0, A1, tau_safe, N))[0] / tau_safe
+    ev = eigvals_one_at_a_time(generator_matrix(A0, A1, tau_safe, N)) / tau_safe
     ev0 = jnp.linalg.eig(A0 + A1)[0]
     pad = jnp.full((n * N,), jnp.nan, dtype=ev0.dtype)
     return jnp.where(pos, ev, jnp.concatenate([ev0, pad]))
