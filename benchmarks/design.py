@@ -19,17 +19,27 @@ tau = 0.2 s, 2 s at dt = 4 ms ("ros2-frozen"), loss = mean normalised ISE (the s
 from __future__ import annotations
 
 import argparse
+import os
 import time
 
 import _common as c
+import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
 
 import jaxdelay as jd
+from jaxdelay.control import DelayedPD
 from jaxdelay.design import formula_gains, learn_pd_gains, pd_design, with_max_delay
+from jaxdelay.design.objectives import tracking_error
 from jaxdelay.design.sweep import delay_sweep
 from jaxdelay.paper.references import AMPLITUDE, paper_reference
+from jaxdelay.stability import (
+    generator_eigenvalues,
+    one_lapack_thread,
+    rightmost_roots_info,
+    spectral_abscissa,
+)
 
 
 def problem(t1=2.0, dt=0.004, max_delay=0.2):
@@ -90,29 +100,130 @@ def gradient_vs_fd(design, gains, h=1e-4):
     }
 
 
-def sweep_throughput(design, gains, num):
+def _old_sweep(problem, controller):
+    """The sweep as it ran on one CPU device before the vmapped path: ``lax.map`` of the
+    metrics over the delays, BLAS threads left at their default (the "before" peer)."""
+    run = eqx.filter_jit(
+        lambda p, t: jax.lax.map(lambda tau: p.with_delay(tau).metrics(controller), t)
+    )
+    return lambda taus: c.block(run(problem, jnp.asarray(taus)))
+
+
+def _wall_cpu(fn, repeats):
+    """Best wall and best process (CPU) time of ``fn()`` over ``repeats`` calls."""
+    best = (np.inf, np.inf)
+    for _ in range(repeats):
+        w, p = time.perf_counter(), time.process_time()
+        fn()
+        best = (min(best[0], time.perf_counter() - w), min(best[1], time.process_time() - p))
+    return best
+
+
+def sweep_throughput(design, gains, num, coarse_N=8, repeats=2):
+    """Delays/s of ``delay_sweep`` before (lax.map, default BLAS threads) and after (vmapped,
+    one BLAS thread) in one process, at the problem's N and at ``coarse_N``; the parts of one
+    delay (simulation, linearisation, eigenvalues, polished abscissa), each vmapped."""
     taus = np.linspace(0.0, 0.4, num)
-    long = with_max_delay(design, 0.4)
-    _, t_compile = c.timed(lambda: delay_sweep(long, gains, taus))
-    t_vmap = c.best_time(lambda: delay_sweep(long, gains, taus), repeats=2)
-    # a new size in the same power-of-two bucket reuses the compilation
-    _, t_new_size = c.timed(lambda: delay_sweep(long, gains, taus[: num - 3]))
-    one = jax.jit(lambda tau: long.with_delay(tau).metrics(gains))
-    c.block(one(0.1))
-
-    def serial():
-        return [c.block(one(t)) for t in taus]
-
-    t_serial = c.best_time(serial, repeats=1)
+    long = with_max_delay(design, 0.4).problem
+    ctrl = DelayedPD(gains["Kp"], gains["Kv"])
+    old = _old_sweep(long, ctrl)
+    runs = {
+        "before": lambda: old(taus),
+        "after": lambda: delay_sweep(long, ctrl, taus),
+        f"after_N{coarse_N}": lambda: delay_sweep(long, ctrl, taus, N=coarse_N),
+    }
+    compile_s, outs = {}, {}
+    for k, f in runs.items():
+        outs[k], compile_s[k] = c.timed(f)
+    times = {k: [] for k in runs}
+    for _ in range(repeats):  # interleaved: the machine's load moves all of them alike
+        for k, f in runs.items():
+            times[k].append(_wall_cpu(f, 1))
+    best = {k: (min(w for w, _ in v), min(p for _, p in v)) for k, v in times.items()}
+    _, t_new_size = c.timed(lambda: delay_sweep(long, ctrl, taus[: num - 3]))
+    ref, after, coarse = outs["before"], outs["after"].metrics, outs[f"after_N{coarse_N}"].metrics
+    lin = eqx.filter_jit(lambda p: p.linearize(ctrl))(long)
+    roots = jax.jit(jax.vmap(lambda t: rightmost_roots_info(lin.A0, lin.A1, t, 1).roots[0]))(
+        jnp.asarray(taus)
+    )
+    parts = {
+        "simulation": eqx.filter_jit(
+            lambda p, t: jax.vmap(lambda tau: p.with_delay(tau).simulate(ctrl).q)(t)
+        ),
+        "linearisation (once)": eqx.filter_jit(lambda p, t: p.linearize(ctrl).A0),
+    }
+    for N in (long.N, coarse_N):
+        parts[f"eigenvalues N={N}"] = eqx.filter_jit(
+            lambda p, t, N=N: jax.vmap(lambda tau: generator_eigenvalues(lin.A0, lin.A1, tau, N))(t)
+        )
+        parts[f"abscissa N={N}"] = eqx.filter_jit(
+            lambda p, t, N=N: jax.vmap(lambda tau: spectral_abscissa(lin.A0, lin.A1, tau, N=N))(t)
+        )
+    part_ms = {}
+    with one_lapack_thread():
+        for k, f in parts.items():
+            c.block(f(long, jnp.asarray(taus)))
+            w, p = _wall_cpu(lambda f=f: c.block(f(long, jnp.asarray(taus))), repeats + 1)
+            part_ms[k] = {"wall_ms": 1e3 * w / num, "cpu_ms": 1e3 * p / num}
     return {
         "delays": num,
-        "vmapped_s": t_vmap,
-        "serial_s": t_serial,
-        "speedup": t_serial / t_vmap,
-        "delays_per_s_vmapped": num / t_vmap,
-        "vmapped_compile_s": t_compile,
+        "load_average": os.getloadavg(),
+        "compile_s": compile_s,
+        "wall_s": {k: v[0] for k, v in best.items()},
+        "cpu_s": {k: v[1] for k, v in best.items()},
+        "delays_per_s": {k: num / v[0] for k, v in best.items()},
+        "speedup_after_over_before": best["before"][0] / best["after"][0],
         "new_size_same_bucket_s": t_new_size,
+        "after_vs_before_max_abs_abscissa": float(np.max(np.abs(after.abscissa - ref.abscissa))),
+        "after_vs_before_max_rel_tracking": float(
+            np.max(np.abs(after.tracking / np.asarray(ref.tracking) - 1))
+        ),
+        "coarse_N": coarse_N,
+        "coarse_vs_after_max_abs_abscissa": float(np.max(np.abs(coarse.abscissa - after.abscissa))),
+        "coarse_stable_flags_equal": bool(np.array_equal(coarse.stable, after.stable)),
+        "rightmost_root_max_abs_s_tau": float(np.max(np.abs(np.asarray(roots) * taus))),
+        "per_delay_ms": part_ms,
     }
+
+
+def simulation_paths(design, gains, num=16, repeats=2):
+    """The sweep's simulation, vmapped over ``num`` delays: the problem's fixed steps
+    (ROS2-frozen, 4 ms) against adaptive Rodas4 (``dt=None``) at two tolerances; the tracking
+    metric of each against Rodas4 at rtol 1e-8 on the same 4 ms output grid."""
+    long = with_max_delay(design, 0.4).problem
+    ctrl = DelayedPD(gains["Kp"], gains["Kv"])
+    taus = jnp.linspace(0.0, 0.4, num)
+    scale = long.terms[0].scale
+    grid = jnp.linspace(0.0, long.t1, round(long.t1 / long.dt) + 1)
+
+    def tracking(tau, rtol):
+        if rtol is None:
+            sim = long.with_delay(tau).simulate(ctrl)
+        else:
+            sim = jd.simulate(
+                long.plant, ctrl, long.reference, tau, long.t1, None, x0=long.x0,
+                rtol=rtol, atol=1e-3 * rtol, saveat=grid, max_delay=0.4, max_steps=8192,
+                history_steps=4096,
+            )  # fmt: skip
+        return tracking_error(sim, scale), sim.num_steps, sim.result
+
+    run = eqx.filter_jit(lambda t, rtol: jax.vmap(lambda tau: tracking(tau, rtol))(t))
+    ref = run(taus, 1e-8)
+    out = {"delays": num, "reference": "Rodas4 rtol 1e-8 on the 4 ms grid"}
+    for name, rtol in (("ros2-frozen 4 ms", None), ("rodas4 rtol 1e-3", 1e-3),
+                       ("rodas4 rtol 1e-5", 1e-5)):  # fmt: skip
+        res, t_compile = c.timed(lambda rtol=rtol: c.block(run(taus, rtol)))
+        w, p = _wall_cpu(lambda rtol=rtol: c.block(run(taus, rtol)), repeats)
+        out[name] = {
+            "compile_s": t_compile,
+            "wall_ms_per_delay": 1e3 * w / num,
+            "cpu_ms_per_delay": 1e3 * p / num,
+            "max_steps": int(np.max(res[1])),
+            "failed": int(np.sum(np.asarray(res[2]) != 0)),
+            "tracking_max_rel_err": float(np.max(np.abs(res[0] / ref[0] - 1))),
+        }
+    out["reference_failed"] = int(np.sum(np.asarray(ref[2]) != 0))
+    return out
 
 
 def optimisation(plant, q0, design):
@@ -133,28 +244,7 @@ def optimisation(plant, q0, design):
     }
 
 
-def main(argv=None):
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument(
-        "--quick", action="store_true", help="0.5 s horizon, 64 delays, no optimisation"
-    )
-    ap.add_argument("--out", default=None)
-    args = ap.parse_args(argv)
-    t1 = 0.5 if args.quick else 2.0
-    plant, q0, design, gains = problem(t1=t1)
-    grad = gradient_vs_fd(design, gains)
-    sweeps = [sweep_throughput(design, gains, n) for n in ((64,) if args.quick else (64, 256))]
-    opt = None if args.quick else optimisation(plant, q0, design)
-    path = c.write_json(
-        "design",
-        {
-            "settings": {"t1": t1, "dt": 0.004, "tau": 0.2},
-            "gradient": grad,
-            "sweep": sweeps,
-            "optimisation": opt,
-        },
-        args.out,
-    )
+def _print_gradient(grad):
     c.print_table(
         [
             "forward [s]",
@@ -178,30 +268,82 @@ def main(argv=None):
         ],
         "gradient of the tracking loss (10 gains) vs central finite differences",
     )
+
+
+def _print_sweeps(sweeps, sims):
+    rows = []
+    for s in sweeps:
+        for k in s["wall_s"]:
+            rows.append(
+                [
+                    s["delays"],
+                    k,
+                    s["compile_s"][k],
+                    s["wall_s"][k],
+                    1e3 * s["cpu_s"][k] / s["delays"],
+                    s["delays_per_s"][k],
+                ]
+            )
     c.print_table(
-        [
-            "delays",
-            "compile + run [s]",
-            "vmapped [s]",
-            "delays - 3 [s]",
-            "serial [s]",
-            "speedup",
-            "delays/s",
-        ],
-        [
-            [
-                s["delays"],
-                s["vmapped_compile_s"],
-                s["vmapped_s"],
-                s["new_size_same_bucket_s"],
-                s["serial_s"],
-                s["speedup"],
-                s["delays_per_s_vmapped"],
-            ]
-            for s in sweeps
-        ],
-        "delay sweep: one vmapped call vs a loop of jitted single-delay calls",
+        ["delays", "sweep", "compile + run [s]", "run [s]", "CPU [ms/delay]", "delays/s"],
+        rows,
+        "delay_sweep before (lax.map, default BLAS threads) and after (vmapped, one BLAS thread)",
     )
+    for s in sweeps:
+        print(
+            f"{s['delays']} delays (load {s['load_average'][0]:.1f}): after/before "
+            f"{s['speedup_after_over_before']:.2f}x; |abscissa after - before| <= "
+            f"{s['after_vs_before_max_abs_abscissa']:.1e}, tracking rel. "
+            f"{s['after_vs_before_max_rel_tracking']:.1e}; N = {s['coarse_N']} vs the problem's: "
+            f"|abscissa diff| <= {s['coarse_vs_after_max_abs_abscissa']:.1e}, stable flags equal "
+            f"{s['coarse_stable_flags_equal']}; rightmost |s tau| <= "
+            f"{s['rightmost_root_max_abs_s_tau']:.2f}; "
+            f"delays - 3: {s['new_size_same_bucket_s']:.2f} s"
+        )
+    parts = sweeps[0]["per_delay_ms"]
+    c.print_table(
+        ["part (vmapped, one BLAS thread)", "wall [ms/delay]", "CPU [ms/delay]"],
+        [[k, v["wall_ms"], v["cpu_ms"]] for k, v in parts.items()],
+        f"one delay's parts ({sweeps[0]['delays']} delays)",
+    )
+    c.print_table(
+        ["simulation", "compile [s]", "wall [ms/delay]", "CPU [ms/delay]", "steps", "failed",
+         "tracking rel. err"],
+        [[k, v["compile_s"], v["wall_ms_per_delay"], v["cpu_ms_per_delay"], v["max_steps"],
+          v["failed"], v["tracking_max_rel_err"]]
+         for k, v in sims.items() if isinstance(v, dict)],
+        f"the sweep's simulation, vmapped over {sims['delays']} delays ({sims['reference']})",
+    )  # fmt: skip
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument(
+        "--quick", action="store_true", help="0.5 s horizon, 64 delays, no optimisation"
+    )
+    ap.add_argument("--sweep-only", action="store_true", help="only the delay sweep parts")
+    ap.add_argument("--out", default=None)
+    args = ap.parse_args(argv)
+    t1 = 0.5 if args.quick else 2.0
+    plant, q0, design, gains = problem(t1=t1)
+    grad = None if args.sweep_only else gradient_vs_fd(design, gains)
+    sweeps = [sweep_throughput(design, gains, n) for n in ((64,) if args.quick else (64, 256))]
+    sims = simulation_paths(design, gains)
+    opt = None if (args.quick or args.sweep_only) else optimisation(plant, q0, design)
+    path = c.write_json(
+        "design",
+        {
+            "settings": {"t1": t1, "dt": 0.004, "tau": 0.2},
+            "gradient": grad,
+            "sweep": sweeps,
+            "simulation_paths": sims,
+            "optimisation": opt,
+        },
+        args.out,
+    )
+    if grad:
+        _print_gradient(grad)
+    _print_sweeps(sweeps, sims)
     if opt:
         c.print_table(
             ["steps", "stopped", "loss", "wall [s] (incl. compile)"],
