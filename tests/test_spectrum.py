@@ -11,11 +11,13 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from jax.extend.core import jaxprs_in_params
 from scipy.optimize import brentq
 from scipy.special import lambertw
 
 import jaxdelay.stability as st
 from jaxdelay.paper.printed import A_L0, A_L1
+from jaxdelay.stability.spectrum import eigvals_one_at_a_time
 
 sa_jit = jax.jit(st.spectral_abscissa)
 
@@ -204,3 +206,33 @@ def test_unpolished_candidates_are_flagged():
     assert finite.size >= 2
     for s in finite:
         assert np.min(np.abs(truth - s)) < 1e-12 * abs(s)
+
+
+def test_vmapped_eigenvalues_never_reach_lapack_as_a_batch():
+    """Under (nested) vmap the generator's eigenvalues equal numpy's matrix by matrix, and the
+    eig primitive only ever sees one matrix: the batched LAPACK kernel (the several-CPU-device
+    deadlock of tests/test_sharded_sweep.py) is never called."""
+    rng = np.random.default_rng(0)
+    M = rng.standard_normal((2, 3, 6, 6))
+    f = jax.vmap(jax.vmap(eigvals_one_at_a_time))
+    got = np.asarray(jax.jit(f)(M))
+    for i in np.ndindex(2, 3):
+        truth = np.sort_complex(np.linalg.eigvals(M[i]))
+        np.testing.assert_allclose(np.sort_complex(got[i]), truth, rtol=1e-12, atol=1e-12)
+
+    def eig_shapes(jaxpr):
+        for eqn in jaxpr.eqns:
+            if eqn.primitive.name == "eig":
+                yield eqn.invars[0].aval.shape
+            for sub in jaxprs_in_params(eqn.params):
+                yield from eig_shapes(sub)
+
+    assert set(eig_shapes(jax.make_jaxpr(f)(M).jaxpr)) == {(6, 6)}
+
+
+def test_one_lapack_thread_limits_blas_threads():
+    threadpoolctl = pytest.importorskip("threadpoolctl")
+    with st.one_lapack_thread():
+        inside = [d["num_threads"] for d in threadpoolctl.threadpool_info()
+                  if d["user_api"] == "blas"]  # fmt: skip
+    assert inside and all(n == 1 for n in inside)

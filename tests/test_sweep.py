@@ -90,6 +90,22 @@ def test_delay_sweep_against_closed_form_critical_delay_and_one_at_a_time(proble
     assert sweep.trace_counts["delay_sweep"] == before
 
 
+def test_delay_sweep_at_a_smaller_chebyshev_degree(problem, plant):
+    """N = 6 (a 14 x 14 generator instead of 50 x 50) resolves this loop's rightmost roots: the
+    polished abscissa equals the problem's N = 24 one and the stability flags equal the
+    closed-form critical delay's."""
+    pd = _pd(plant, 30.0)
+    lin = problem.linearize(pd)
+    truth = closed_form_critical_delay(np.asarray(lin.A0), np.asarray(lin.A1))
+    taus = np.linspace(0.0, 2 * truth, 10)
+    coarse = delay_sweep(problem, pd, taus, N=6).metrics
+    np.testing.assert_array_equal(coarse.stable, taus < truth)
+    one = problem.with_max_delay(taus[-1]).with_delay(taus[7]).metrics(pd)
+    np.testing.assert_allclose(coarse.abscissa[7], one.abscissa, rtol=1e-10, atol=1e-12)
+    with pytest.raises(ValueError, match="N must be"):
+        delay_sweep(problem, pd, taus, N=2)
+
+
 def test_bucket_sizes():
     assert [bucket_size(n) for n in (1, 2, 3, 5, 8, 9, 100)] == [1, 2, 4, 8, 8, 16, 128]
     assert bucket_size(5, 3) == 9 and bucket_size(3, 4) == 4
