@@ -120,7 +120,7 @@ def batched(fn, sharding: NamedSharding | None):
     deadlock; ``tests/test_sharded_sweep.py``). A batch of one runs inline. On one device the
     slice is vmapped: the eigenvalue solve is looped anyway
     (:func:`jaxdelay.stability.spectrum.eigvals_one_at_a_time`), and the batched simulation
-    costs several times less per item than a loop of single ones (``benchmarks/design.py``).
+    costs several times less per item than a loop of single ones (``benchmarks/README.md``).
     """
     if sharding is None:
         return jax.vmap(fn)

@@ -134,8 +134,9 @@ def one_lapack_thread():
 
     JAX's CPU eigenvalue solver calls the OpenBLAS bundled with SciPy/NumPy, which by default
     starts one thread per core for a ``geev`` of the generator's size. On a machine whose cores
-    are already busy those threads wait on each other: the ``n (N + 1) = 250`` solve of the paper
-    robot took 0.2-1 s wall instead of 0.02-0.05 s with one thread (``benchmarks/design.py``).
+    are already busy those threads wait on each other: a 250 x 250 ``eig`` (the paper robot's
+    generator at N = 24) took 0.2-1 s wall instead of 0.05 s with one thread (one process, 2
+    cores at a load of 7; ``benchmarks/README.md``).
     Uses ``threadpoolctl`` (a no-op without it); the limit is process-wide while it lasts, so
     wrap only calls that block until their result is on the host.
     """
@@ -150,17 +151,19 @@ def one_lapack_thread():
 
 @jax.custom_batching.custom_vmap
 def eigvals_one_at_a_time(M: Array) -> Array:
-    """``jnp.linalg.eig(M)[0]``; under ``vmap``, one matrix at a time (``lax.map``).
+    """``jnp.linalg.eigvals(M)``; under ``vmap``, one matrix at a time (``lax.map``).
 
     XLA:CPU's batched LAPACK ``geev`` kernel splits a batch over the intra-op thread pool and
     blocks its caller until the chunks finish, which can deadlock when every pool thread is a
     caller (several CPU devices, ``tests/test_sharded_sweep.py``); a batch of one runs inline.
-    Looping costs the same as the batched kernel (the work is one ``geev`` per matrix either
-    way; ``benchmarks/design.py``), and lets the rest of a vmapped sweep (the simulation) stay
-    batched. Not differentiable (the roots get their derivatives from the characteristic
-    equation, see :func:`rightmost_roots_info`).
+    Looping costs the same as the batched kernel (one ``geev`` per matrix either way: 20 ms CPU
+    per 250 x 250 matrix both ways, one BLAS thread) and lets the rest of a vmapped sweep (the
+    simulation) stay batched. Eigenvalues only: ``geev`` without eigenvectors costs 26 % less
+    at N = 24 (18.5 vs 24.9 ms CPU for the paper robot's generator) and 37 % less at N = 8.
+    Not differentiable (the roots get their derivatives from the characteristic equation, see
+    :func:`rightmost_roots_info`).
     """
-    return jnp.linalg.eig(M)[0]
+    return jnp.linalg.eigvals(M)
 
 
 @eigvals_one_at_a_time.def_vmap
