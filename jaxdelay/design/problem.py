@@ -214,7 +214,8 @@ class DesignProblem(eqx.Module):
         The simulation terms of the problem per joint (any weight), ``failed``, the abscissa at
         Chebyshev degree :attr:`N` and, with a :class:`~jaxdelay.design.Theorem1Margin` term,
         Theorem 1 on the linearised loop; see :class:`~jaxdelay.design.DesignMetrics`. The exact
-        FTS growth is not included (it costs a matrix exponential per time): :meth:`fts`. A
+        FTS growth is not included (it costs block-Toeplitz matrix exponentials per delay
+        interval): :meth:`fts`. A
         :class:`UserWarning` names the residual when the equilibrium's Newton did not converge
         (when the result is concrete, i.e. not under ``jit``/``vmap``).
         """

@@ -85,6 +85,13 @@ def _expm1_small(X: Array, terms: int = 18) -> Array:
     return jnp.where(small, taylor, _expm(jnp.where(small, 0.0, X)) - eye)
 
 
+def ode_gram(A: Array, t: Array, Lt: Array, Lt_inv: Array) -> Array:
+    """``K K^T`` with ``K = L e^{A t} L^{-1}``: the tau = 0 limit (``A = A0 + A1``), whose top
+    eigenvalue is ``G(t)``."""
+    K = Lt @ _expm(A * t) @ Lt_inv
+    return K @ K.T
+
+
 class _Operator(eqx.Module):
     """Pieces of ``R^{1/2} E e^{A_N t} W^{-1/2}`` for one system (``tau > 0`` and ``tau = 0``)."""
 
@@ -107,8 +114,7 @@ class _Operator(eqx.Module):
         return K @ K.T
 
     def gram_ode(self, t: Array) -> Array:
-        K = self.Lt @ _expm(self.ode * t) @ self.Lt_inv
-        return K @ K.T
+        return ode_gram(self.ode, t, self.Lt, self.Lt_inv)
 
 
 def _operator(A0, A1, tau, Lt, N, history_weight) -> _Operator:

@@ -182,17 +182,6 @@ def _with_segments(method: MethodOfSteps, tau_value, t_end) -> MethodOfSteps:
     return dataclasses.replace(method, segments=max(K, 1))
 
 
-def _ode_growth(A0, A1, ts, Lt) -> Array:
-    """``tau = 0``: ``||L e^{(A0 + A1) t} L^{-1}||_2^2`` at ``ts``."""
-    Lt_inv = jnp.linalg.inv(Lt)
-
-    def one(t):
-        K = Lt @ chebyshev_growth._expm((A0 + A1) * t) @ Lt_inv
-        return jnp.linalg.eigvalsh(K @ K.T)[-1]
-
-    return jax.vmap(one)(ts)
-
-
 def worst_case_growth(
     A0: Array,
     A1: Array,
@@ -238,7 +227,10 @@ def _chebyshev_at(A0, A1, tau, ts, Lt, history_weight, N):
 
 @eqx.filter_jit
 def _ode_at(A0, A1, ts, Lt):
-    return _ode_growth(A0, A1, ts, Lt)
+    """``tau = 0``: ``||L e^{(A0 + A1) t} L^{-1}||_2^2`` at ``ts``."""
+    Lt_inv = jnp.linalg.inv(Lt)
+    gram = jax.vmap(lambda t: chebyshev_growth.ode_gram(A0 + A1, t, Lt, Lt_inv))(ts)
+    return jnp.linalg.eigvalsh(gram)[..., -1]
 
 
 @eqx.filter_jit
