@@ -5,8 +5,9 @@
   discretisation + Newton polish), differentiable by the implicit-function theorem.
 * :func:`critical_delay` -- smallest delay at which stability is lost.
 * :func:`worst_case_growth`, :func:`fts` -- exact finite-time stability (worst-case growth of
-  the solution operator in the M2 norm: the fundamental matrix by the method of steps, or the
-  pseudospectral discretisation).
+  the solution operator) for initial functions bounded pointwise (:class:`SupNorm`, the paper's
+  Definition 3; the fundamental matrix segment by segment, :class:`RadauSteps`) or in the
+  Hilbert norm of M2 (:class:`M2`; :class:`MethodOfSteps` or :class:`Chebyshev`).
 
 Modules are named for what they hold (``theorem1_condition``: Theorem 1; ``exact_fts``: the
 exact finite-time growth; ``delay_margin``: the critical delay) so that the functions
@@ -21,9 +22,12 @@ from jaxdelay.stability.delay_margin import (
     deflate_structural_zeros,
 )
 from jaxdelay.stability.exact_fts import (
+    M2,
     Chebyshev,
     FTSResult,
     MethodOfSteps,
+    RadauSteps,
+    SupNorm,
     fts,
     fts_hinge,
     horizon_from_growth,
@@ -45,11 +49,14 @@ from jaxdelay.stability.spectrum import (
 from jaxdelay.stability.theorem1_condition import Theorem1Result, pi_matrix, theorem1
 
 __all__ = [
+    "M2",
     "Chebyshev",
     "CriticalDelayResult",
     "FTSResult",
     "MethodOfSteps",
+    "RadauSteps",
     "RootsResult",
+    "SupNorm",
     "Theorem1Result",
     "characteristic_matrix",
     "critical_delay",

@@ -85,10 +85,14 @@ def _expm1_small(X: Array, terms: int = 18) -> Array:
     return jnp.where(small, taylor, _expm(jnp.where(small, 0.0, X)) - eye)
 
 
+def ode_propagator(A: Array, t: Array, Lt: Array, Lt_inv: Array) -> Array:
+    """``K = L e^{A t} L^{-1}``: the tau = 0 limit (``A = A0 + A1``) of the map phi -> x(t)."""
+    return Lt @ _expm(A * t) @ Lt_inv
+
+
 def ode_gram(A: Array, t: Array, Lt: Array, Lt_inv: Array) -> Array:
-    """``K K^T`` with ``K = L e^{A t} L^{-1}``: the tau = 0 limit (``A = A0 + A1``), whose top
-    eigenvalue is ``G(t)``."""
-    K = Lt @ _expm(A * t) @ Lt_inv
+    """``K K^T`` (:func:`ode_propagator`), whose top eigenvalue is the M2 ``G(t)``."""
+    K = ode_propagator(A, t, Lt, Lt_inv)
     return K @ K.T
 
 
