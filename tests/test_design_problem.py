@@ -17,7 +17,7 @@ from jaxdelay.control import (
     GravityCompensation,
 )
 from jaxdelay.reference import JointStep
-from jaxdelay.stability import Chebyshev, state_weight
+from jaxdelay.stability import M2, Chebyshev, state_weight
 
 
 @pytest.fixture(scope="module")
@@ -50,7 +50,13 @@ def _terms():
         "abscissa": jdd.AbscissaHinge(50.0, N=12),
         "theorem1": jdd.Theorem1Margin(1.0, 3.0, 1e-3),
         "fts": jdd.FTSMargin(
-            1.0, 3.0, 0.5, state_weight(jnp.asarray([0.01]), 10.0), method=Chebyshev(12, 51)
+            1.0,
+            3.0,
+            0.5,
+            state_weight(jnp.asarray([0.01]), 10.0),
+            method=Chebyshev(12, 51),
+            norm=M2(),
+            sharpness=None,
         ),
     }
 

@@ -149,17 +149,26 @@ class ObjectiveConfig:
         _default_of(FTSMargin, "horizon"), "exact FTS: horizon the fts term asks for [s]",
         positive=True,
     )  # fmt: skip
+    fts_norm: str = _key(
+        "sup", "exact FTS: norm of the initial function, 'sup' (the paper's Definition 3: "
+        "alpha, beta bound norms) or 'm2' (L2 history: alpha, beta bound squared norms)",
+        choices=("sup", "m2"),
+    )  # fmt: skip
+    fts_sharpness: float = _key(
+        _default_of(FTSMargin, "sharpness"), "exact FTS: sharpness p of the smooth hinge "
+        "(0: the exact hinge)", lo=0.0,
+    )  # fmt: skip
     u_scale: float = _key(
         _default_of(Effort, "u_scale"), "voltage scale of the effort term [V]", positive=True
     )
     u_max: float = _key(_default_of(VoltageExcess, "u_max"), "voltage limit [V]", positive=True)
     alpha: float = _key(
-        _default_of(Theorem1Margin, "alpha"), "Theorem 1 and FTS: bound on the initial squared "
-        "norm", positive=True,
+        _default_of(Theorem1Margin, "alpha"), "Theorem 1 and FTS: bound on the initial function "
+        "(Theorem 1 and fts_norm = 'm2': its squared norm)", positive=True,
     )  # fmt: skip
     beta: float = _key(
-        _default_of(Theorem1Margin, "beta"), "Theorem 1 and FTS: bound on the state's squared "
-        "norm", positive=True,
+        _default_of(Theorem1Margin, "beta"), "Theorem 1 and FTS: bound on the state "
+        "(Theorem 1 and fts_norm = 'm2': its squared norm)", positive=True,
     )  # fmt: skip
     t_final: float = _key(
         _default_of(Theorem1Margin, "t_final"), "Theorem 1: time of the margin [s]", lo=0.0

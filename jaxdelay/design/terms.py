@@ -27,7 +27,8 @@ loss) and its own parameters. Two kinds, by what they read:
   :class:`Theorem1Margin` (``alpha, beta, t_final``)  max(-margin, 0), Theorem 1's margin of
                                                       condition (23) at ``t_final``
   :class:`FTSMargin` (``alpha, beta, horizon,``       max(ln max_{t <= horizon} G(t) -
-  ``state_weight, method``)                           ln(beta / alpha), 0), exact FTS
+  ``state_weight, norm, method, sharpness``)          ln(beta / alpha), 0), exact FTS (sup norm
+                                                      by default), smoothed
   ==================================================  ==========================================
 
 Every constructor checks its input and names the parameter and the allowed range. Array
@@ -49,10 +50,14 @@ from jaxdelay.design.objectives import control_effort, tracking_error, voltage_e
 from jaxdelay.loop.closed_loop import Simulation
 from jaxdelay.loop.linearization import Linearization
 from jaxdelay.stability import (
+    M2,
     Chebyshev,
     MethodOfSteps,
+    RadauSteps,
+    SupNorm,
     fts,
     fts_hinge,
+    growth_on_grid,
     spectral_abscissa,
     theorem1,
 )
@@ -234,19 +239,28 @@ class Theorem1Margin(AbstractLinearizationTerm):
 
 
 class FTSMargin(AbstractLinearizationTerm):
-    """Exact finite-time stability on ``[0, horizon]``: ``max(ln max_{t <= horizon} G(t) -
-    ln(beta / alpha), 0)`` with ``G`` the worst-case growth of :func:`jaxdelay.stability.fts`
-    in the M2 norm with state weight ``R``; zero iff the loop is finite-time stable on
-    ``[0, horizon]`` for ``||phi||^2 <= alpha``, ``|x|_R^2 < beta``.
+    """Exact finite-time stability on ``[0, horizon]`` as a loss: the negative part of the FTS
+    margin, ``max(ln max_{t <= horizon} G(t) - ln(beta / alpha), 0)``, with ``G`` the
+    worst-case growth of :func:`jaxdelay.stability.fts` in ``norm`` with state weight ``R``;
+    zero iff the loop is finite-time stable on ``[0, horizon]``.
+
+    With ``sharpness = p`` (default 20) the hinge is smooth (:func:`jaxdelay.stability.fts_hinge`):
+    ``(1/p) ln(1 + sum_t exp(p (ln G(t) - ln(beta / alpha))))`` over the grid times, a soft
+    maximum over time and the hinge in one, at most ``ln(1 + #times) / p`` above the exact
+    hinge: its gradient vanishes nowhere, so a design inside the FTS set still feels the bound
+    it approaches. ``sharpness=None`` is the exact hinge (flat inside, steep outside).
 
     Args:
-        alpha, beta: > 0.  horizon: [s] > 0 (static).  state_weight: R of the state norm, a
-            positive diagonal ``(m,)`` (e.g. :func:`jaxdelay.stability.state_weight`), a
-            symmetric positive definite ``(m, m)``, or None for the identity.  weight: >= 0.
-        method: :class:`jaxdelay.stability.MethodOfSteps` (default; exact up to quadrature;
-            under ``vmap`` over the delay give it ``segments >= horizon / tau``) or
-            :class:`jaxdelay.stability.Chebyshev` (not converged on stiff loops with delayed
-            velocity feedback).
+        alpha, beta: > 0 (bounds on norms for the sup norm, on squared norms for M2).
+        horizon: [s] > 0 (static).  state_weight: R of the state norm, a positive diagonal
+            ``(m,)`` (e.g. :func:`jaxdelay.stability.state_weight`), a symmetric positive
+            definite ``(m, m)``, or None for the identity.  weight: >= 0.
+        norm: :class:`jaxdelay.stability.SupNorm` (default; the paper's Definition 3) or
+            :class:`jaxdelay.stability.M2`.
+        method: the norm's method (default :class:`jaxdelay.stability.RadauSteps` for the sup
+            norm, :class:`jaxdelay.stability.MethodOfSteps` for M2); under ``vmap`` over the
+            delay give it ``segments >= horizon / tau``.
+        sharpness: ``p > 0`` of the smooth hinge, or None for the exact one (static).
     """
 
     alpha: Array
@@ -254,10 +268,20 @@ class FTSMargin(AbstractLinearizationTerm):
     state_weight: Array | None
     horizon: float = eqx.field(static=True)
     weight: float = eqx.field(static=True)
-    method: MethodOfSteps | Chebyshev = eqx.field(static=True)
+    norm: SupNorm | M2 = eqx.field(static=True)
+    method: RadauSteps | MethodOfSteps | Chebyshev = eqx.field(static=True)
+    sharpness: float | None = eqx.field(static=True)
 
     def __init__(
-        self, alpha=1.0, beta=2.0, horizon=1.0, state_weight=None, weight=1.0, method=None
+        self,
+        alpha=1.0,
+        beta=2.0,
+        horizon=1.0,
+        state_weight=None,
+        weight=1.0,
+        method=None,
+        norm=None,
+        sharpness=20.0,
     ):
         self.alpha = check_positive("FTSMargin.alpha", alpha, shape=())
         self.beta = check_positive("FTSMargin.beta", beta, shape=())
@@ -273,19 +297,30 @@ class FTSMargin(AbstractLinearizationTerm):
             state_weight = jnp.asarray(R)
         self.state_weight = state_weight
         self.weight = check_weight(weight, "FTSMargin.weight")
-        method = MethodOfSteps() if method is None else method
-        if not isinstance(method, MethodOfSteps | Chebyshev):
+        norm = SupNorm() if norm is None else norm
+        if not isinstance(norm, SupNorm | M2):
             raise ValueError(
-                "FTSMargin.method must be MethodOfSteps(...) or Chebyshev(...); got "
+                f"FTSMargin.norm must be SupNorm() or M2(...); got {type(norm).__name__}"
+            )
+        allowed = (RadauSteps,) if isinstance(norm, SupNorm) else (MethodOfSteps, Chebyshev)
+        method = allowed[0]() if method is None else method
+        if not isinstance(method, allowed):
+            names = " or ".join(f"{c.__name__}(...)" for c in allowed)
+            raise ValueError(
+                f"FTSMargin.method must be {names} for norm={type(norm).__name__}(); got "
                 f"{type(method).__name__}"
             )
-        self.method = method
+        self.norm, self.method = norm, method
+        if sharpness is not None:
+            sharpness = float(check_positive("FTSMargin.sharpness", sharpness, shape=()))
+        self.sharpness = sharpness
 
     def at_delay(self, tau: float):
-        """Fix the method of steps' segment count, ``ceil(horizon / tau)``, so that the term can
-        be evaluated under ``jit``/``vmap`` over the delay (delays below ``tau`` then cover less
-        than ``horizon``: give ``MethodOfSteps(segments=...)`` for those)."""
-        if isinstance(self.method, MethodOfSteps) and self.method.segments is None and tau > 0:
+        """Fix the method's segment count, ``ceil(horizon / tau)``, so that the term can be
+        evaluated under ``jit``/``vmap`` over the delay (delays below ``tau`` then cover less
+        than ``horizon`` and give NaN: give ``method=...(segments=...)`` for those)."""
+        steps = isinstance(self.method, MethodOfSteps | RadauSteps)
+        if steps and self.method.segments is None and tau > 0:
             K = max(int(np.ceil(self.horizon / tau - 1e-9)), 1)
             return dataclasses.replace(self, method=dataclasses.replace(self.method, segments=K))
         return self
@@ -298,11 +333,20 @@ class FTSMargin(AbstractLinearizationTerm):
             tau,
             self.alpha,
             self.beta,
+            norm=self.norm,
             weight=self.state_weight,
             t_max=self.horizon,
             method=self.method,
         )
 
     def __call__(self, lin, tau):
-        r = self.result(lin, tau)
-        return fts_hinge(r.growth, r.ts, self.alpha, self.beta, self.horizon)
+        ts, growth = growth_on_grid(
+            lin.A0,
+            lin.A1,
+            tau,
+            norm=self.norm,
+            weight=self.state_weight,
+            t_max=self.horizon,
+            method=self.method,
+        )
+        return fts_hinge(growth, ts, self.alpha, self.beta, self.horizon, self.sharpness)

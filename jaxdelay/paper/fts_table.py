@@ -1,15 +1,18 @@
 """Exact finite-time stability beside Theorem 1 for linearised loops (report and ``compare``).
 
-For each loop ``(A_L0, A_L1)`` at one delay: Theorem 1's horizon (eq. 23, Pi as printed), the
-exact horizon ``T*`` and margin of :func:`jaxdelay.stability.fts` (M2 norm, method of steps on
-the fundamental matrix, with its refined mesh as the convergence check), and a figure of
-``G(t)`` per loop. Norm weights: the identity (Theorem 1's ``|x|``) and the robot default
+For each loop ``(A_L0, A_L1)`` at one delay: Theorem 1's horizon (eq. 23, Pi as printed); the
+exact horizon ``T*`` and margin of :func:`jaxdelay.stability.fts` in the paper's own sense
+(Definition 3: initial functions bounded pointwise, :class:`~jaxdelay.stability.SupNorm`; the
+refined mesh as the convergence check) with the state whose bound is reached first; the M2
+horizon beside it (L2 history, which admits spikes); and a figure of the sup-norm ``G(t)`` per
+loop. Norm weights: the identity (Theorem 1's ``|x|``) and the robot default
 :func:`jaxdelay.stability.state_weight` (positions by the reference amplitudes, velocities by
-amplitude x 10 rad/s).
+amplitude x 10 rad/s, integral states by amplitude / 10 rad/s).
 """
 
 from __future__ import annotations
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 
@@ -20,8 +23,10 @@ from jaxdelay.loop.linearization import linearize
 from jaxdelay.paper.references import AMPLITUDE
 from jaxdelay.reference import JointStep
 from jaxdelay.stability import (
-    MethodOfSteps,
+    M2,
+    RadauSteps,
     fts,
+    growth_on_grid,
     horizon_from_growth,
     state_weight,
     theorem1,
@@ -70,48 +75,60 @@ def design_loops(design, gain_sets: dict) -> dict:
     return out
 
 
+def state_name(i: int, n_joints: int) -> str:
+    """Name of state ``i`` of the loop state ``(q1, q1', ..., qn, qn', z1, ..., zn)``."""
+    if i < 2 * n_joints:
+        return f"q{i // 2 + 1}" + ("'" if i % 2 else "")
+    return f"z{i - 2 * n_joints + 1}"
+
+
 def fts_comparison(
     loops: dict,
     tau: float,
     figure_name: str,
     *,
     pairs=PAIRS,
-    method: MethodOfSteps | None = None,
+    method: RadauSteps | None = None,
     t_max: float = 5.0,
     amplitude=AMPLITUDE,
 ) -> tuple[Table, Curves, list[str], dict]:
     """Theorem 1 vs exact FTS for ``loops = {label: (A0, A1, controller_states)}`` at ``tau``.
 
     Returns ``(table, figure spec (file ``figure_name``), findings, metrics)``;
-    ``metrics[label]`` holds the numbers of each row (JSON-ready). Cost: four
-    :func:`~jaxdelay.stability.fts` grids per loop (two weights; ``method`` and its refinement,
-    the convergence check). ``amplitude``: the joint amplitudes of the robot weight (default
-    the paper robot's).
+    ``metrics[label]`` holds the numbers of each row (JSON-ready). Cost per loop and weight: one
+    sup-norm :func:`~jaxdelay.stability.fts` vmapped over the pairs (one grid, a polished
+    horizon per pair), the same on the refined mesh (the convergence check), and one M2 grid.
+    ``amplitude``: the joint amplitudes of the robot weight (default the paper robot's).
     """
-    method = MethodOfSteps() if method is None else method
-    rows, growth, findings, metrics = [], {}, [], {}
+    method = RadauSteps() if method is None else method
+    n_joints = int(np.asarray(amplitude).size)
+    betas = jnp.asarray([beta / alpha for alpha, beta in pairs])
+    rows, growth, metrics, feedback = [], {}, {}, {}
     worst_change = 0.0
     for label, (A0, A1, nz) in loops.items():
         R = state_weight(amplitude, BANDWIDTH, controller_states=nz)
-        weights = {"identity": None, "robot": R}
+        feedback[label] = motor_feedback_ratio(A0, A1, R, n_joints)
         metrics[label] = []
-        for wname, w in weights.items():
-            # G does not depend on (alpha, beta): one grid per weight and mesh serves every pair
-            res, fine = (
-                fts(A0, A1, tau, 1.0, 1.0, weight=w, t_max=t_max, method=m)
+        for wname, w in {"robot": R, "identity": None}.items():
+            # G does not depend on (alpha, beta): one grid serves every pair
+            sup, fine = (
+                jax.vmap(
+                    lambda b, A0=A0, A1=A1, w=w, m=m: fts(
+                        A0, A1, tau, 1.0, b, weight=w, t_max=t_max, method=m
+                    )
+                )(betas)
                 for m in (method, method.refined())
             )
-            ts = np.asarray(res.ts)
+            ts, g = np.asarray(sup.ts[0]), np.asarray(sup.growth[0])
             inside = ts <= t_max
-            g, g_fine = np.asarray(res.growth)[inside], np.asarray(fine.growth)
-            g_fine = np.interp(ts[inside], np.asarray(fine.ts), g_fine)
-            grid_change = float(np.max(np.abs(np.log(g_fine) - np.log(g))))
-            worst_change = max(worst_change, grid_change)
-            for alpha, beta in pairs:
+            worst_change = max(worst_change, _mesh_change(ts, g, fine.ts[0], fine.growth[0]))
+            m2_ts, m2_g = growth_on_grid(A0, A1, tau, norm=M2(), weight=w, t_max=t_max)
+            m2_ts, m2_g = np.asarray(m2_ts), np.asarray(m2_g)
+            for p, (alpha, beta) in enumerate(pairs):
                 r = beta / alpha
                 t1h = float(theorem1(A0, A1, tau, alpha, beta).horizon)
-                T = float(horizon_from_growth(ts[inside], g, r))
-                T2 = float(horizon_from_growth(np.asarray(fine.ts), np.asarray(fine.growth), r))
+                T, T2 = float(sup.horizon[p]), float(fine.horizon[p])
+                worst = state_name(int(sup.worst_row[p]), n_joints)
                 row = dict(
                     weight=wname,
                     alpha=alpha,
@@ -119,54 +136,123 @@ def fts_comparison(
                     theorem1_horizon=t1h,
                     horizon=T,
                     horizon_refined=T2,
-                    max_growth=float(np.max(g)),
-                    margin=float(np.log(r) - np.log(np.max(g))),
+                    worst_state=worst if np.isfinite(T) else None,
+                    max_growth=float(np.max(g[inside])),
+                    margin=float(sup.margin[p]),
+                    m2_horizon=float(
+                        horizon_from_growth(m2_ts[m2_ts <= t_max], m2_g[m2_ts <= t_max], r)
+                    ),
                 )
                 metrics[label].append(row)
                 ratio = T / t1h if t1h > 0 else float("inf")
                 rows.append(
-                    [label, wname, alpha, beta, t1h, T, T2, row["max_growth"], row["margin"], ratio]
-                )
+                    [label, wname, r, t1h, T, T2, row["worst_state"] or "-", row["max_growth"],
+                     row["margin"], row["m2_horizon"], ratio]
+                )  # fmt: skip
             if wname == "robot":
-                growth[label] = (ts[inside], g)
+                growth[label] = (ts[inside], g[inside])
     table = Table(
-        f"Theorem 1 vs exact finite-time stability at tau = {tau} s (M2 norm of the history; "
-        f"G by the method of steps on the fundamental matrix, and on the refined mesh; weight "
-        f"'robot': positions / amplitude, velocities / (amplitude x {BANDWIDTH:g} rad/s); "
-        f"max G and margin over [0, {t_max:g}] s)",
+        f"Finite-time stability at tau = {tau} s: Theorem 1 against the exact horizon in the "
+        "paper's own norm (Definition 3: |phi(s)|_W <= alpha for every s, |x(t)|_W < beta, "
+        "|v|_W = max_i w_i |v_i|; G from the fundamental matrix, and on the refined mesh) and in "
+        f"M2 (L2 history); weight 'robot': positions / amplitude, velocities / (amplitude x "
+        f"{BANDWIDTH:g} rad/s), integral states x {BANDWIDTH:g} rad/s / amplitude; max G and "
+        f"margin over [0, {t_max:g}] s",
         [
             "design",
             "weight",
-            "alpha",
-            "beta",
+            "beta/alpha",
             "Theorem 1 horizon [s]",
-            "exact T* [s]",
+            "sup-norm T* [s]",
             "T* (refined mesh)",
+            "bound reached by",
             "max G",
             "margin",
+            "M2 T* [s]",
             "T* / Theorem 1",
         ],
         rows,
     )
     fig = Curves(
         figure_name,
-        f"Worst-case growth G(t) at tau = {tau} s (robot weight, method of steps)",
+        f"Worst-case growth G(t) of the sup norm at tau = {tau} s (robot weight)",
         x=next(iter(growth.values()))[0][1:],  # t = 0 left out of the log axis
         series={k: g[1:] for k, (_, g) in growth.items()},
         xlabel="t [s]",
-        ylabel="G(t)",
+        ylabel="G(t) = sup |x(t)|_W / sup |phi|_W",
         logx=True,
         logy=True,
     )
+    findings = [
+        "Exact finite-time stability in the paper's sense (Definition 3, initial functions "
+        "bounded pointwise): G(t) = max_i [sum_j |(W X W^-1)_ij| + int sum_j |(W X A1 W^-1)_ij|] "
+        "from the fundamental matrix X (Radau IIA collocation on a graded mesh, segment by "
+        f"segment); the refined mesh changes G by at most {worst_change:.1e} (relative) on any "
+        "grid time of any loop. The horizon is the first crossing of beta/alpha, polished by "
+        "root finding on G; 'bound reached by' names the state whose box is left first.",
+    ]
+    findings += _explain(metrics, feedback)
     findings.append(
-        "Exact finite-time stability (M2 norm ||phi||^2 = |phi(0)|^2 + (1/tau) int |phi|^2), G "
-        "from the fundamental matrix by the method of steps; the refined mesh (2x steps, 2 more "
-        f"Gauss points) changes G by at most {worst_change:.1e} (relative) on any grid time of "
-        "any loop. Loops with delayed velocity feedback into the motors' fast velocity loop "
-        "(a22 ~ 1e5-4e7 1/s) have a worst case made of a history spike of width 1/|a22|: it "
-        "costs little in the norm and is amplified within ~1/|a22| seconds, so G jumps within "
-        "microseconds and T* is of the order of Theorem 1's horizon; the spike echoes at every "
-        "k tau, decaying with the loop. Loops without it (eq. 19 PD, Kv = 0) are finite-time "
-        "stable for seconds."
+        "Why the horizons are what they are. A velocity row of the loop is x_i' = a22 x_i + "
+        "(delayed feedback): from a history at its bounds it settles within 1/|a22| (0.02-5 "
+        "us) at the ratio of the delayed gain to the motor's own damping. Where that ratio is "
+        "above beta/alpha the loop leaves its box in microseconds; where it is far below (eq. "
+        "19 PD, Kv = 0 and tiny Kp) the motors damp every velocity and no position moves. Past "
+        "the microseconds, a position whose velocity sits at its bound (one amplitude per "
+        f"1/{BANDWIDTH:g} s in the robot weight) doubles in 1/bandwidth = {1 / BANDWIDTH:g} s: "
+        "that is the horizon at beta/alpha = 2 of the loops that move. M2 admits history "
+        "spikes of width 1/|a22| at little cost, so its horizons are femtoseconds; the sup "
+        "norm does not, and its horizons are the ones a user can act on."
     )
     return table, fig, findings, metrics
+
+
+def _mesh_change(ts, g, fine_ts, fine_g) -> float:
+    """Largest relative change of ``G`` at the grid times both meshes share."""
+    fine_ts, fine_g = np.asarray(fine_ts), np.asarray(fine_g)
+    k = np.clip(np.searchsorted(fine_ts, ts), 0, fine_ts.size - 1)
+    shared = np.abs(fine_ts[k] - ts) <= 1e-12 * np.maximum(ts, 1e-300)
+    return float(np.max(np.abs(fine_g[k[shared]] / g[shared] - 1.0)))
+
+
+def motor_feedback_ratio(A0, A1, weight, n_joints: int) -> tuple[float, float]:
+    """``(min, max)`` over the joints of the delayed feedback into each velocity row, in box
+    units, against that row's own damping: ``sum_j |A1_ij| w_i / w_j / |A0_ii|`` (the level the
+    velocity reaches within ``~1 / |A0_ii|`` from a history at its bounds, all else at rest)."""
+    A0, A1, w = np.asarray(A0), np.asarray(A1), np.sqrt(np.asarray(weight))
+    ratios = [
+        float(np.sum(np.abs(A1[i]) * w[i] / w) / abs(A0[i, i]))
+        for i in range(1, 2 * n_joints, 2)
+        if A0[i, i] != 0
+    ]
+    return min(ratios), max(ratios)
+
+
+def _explain(metrics: dict, feedback: dict) -> list[str]:
+    """What the robot-weight rows say, in their own numbers, and why."""
+    notes = []
+    for label, rows in metrics.items():
+        robot = [r for r in rows if r["weight"] == "robot"]
+        lo, hi = feedback[label]
+        parts = []
+        for r in robot:
+            T, why = r["horizon"], ""
+            if np.isfinite(T) and T < 1e-4:
+                why = ": the motor's velocity loop, within microseconds"
+            elif np.isfinite(T) and abs(T * BANDWIDTH - 1.0) < 0.2:
+                why = ": a state moving at its velocity bound leaves its box in 1/bandwidth"
+            where = f" by {r['worst_state']}{why}" if r["worst_state"] else ""
+            parts.append(
+                f"beta/alpha = {r['beta'] / r['alpha']:g}: T* {_fmt(T)}{where} (Theorem 1 "
+                f"{_fmt(r['theorem1_horizon'])}, M2 {_fmt(r['m2_horizon'])})"
+            )
+        notes.append(
+            f"{label}, robot weight: the delayed feedback into the motor velocities is "
+            f"{lo:.2g}-{hi:.2g} x the motors' own damping |a22|; max G "
+            f"{robot[0]['max_growth']:.3g}. " + "; ".join(parts) + "."
+        )
+    return notes
+
+
+def _fmt(t: float) -> str:
+    return "> t_max" if not np.isfinite(t) else f"{t:.3g} s"

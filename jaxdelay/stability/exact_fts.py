@@ -16,7 +16,8 @@ Two norms of the initial function, chosen by a typed ``norm`` argument:
   ``|v|_W = max_i w_i |v_i|`` with ``w_i = sqrt(R_ii)`` from the diagonal ``weight`` (a tolerance
   box per state; a full ``weight`` uses ``W = L^T``, ``R = L L^T``). ``G`` is a ratio of norms::
 
-      G(t) = max_i [ sum_j |(W X(t) W^-1)_ij| + int_{max(0, t - tau)}^t sum_j |(W X(u) A1 W^-1)_ij| du ]
+      G(t) = max_i [ sum_j |(W X(t) W^-1)_ij|
+                     + int_{max(0, t - tau)}^t sum_j |(W X(u) A1 W^-1)_ij| du ]
 
   with the fundamental matrix ``X``: exact, up to the computation of ``X`` (Radau IIA
   collocation on a graded mesh, segment by segment: :class:`RadauSteps`,
@@ -81,6 +82,7 @@ __all__ = [
     "clenshaw_curtis_weights",
     "fts",
     "fts_hinge",
+    "growth_on_grid",
     "horizon_from_growth",
     "layer_lower_bound",
     "state_weight",
@@ -425,6 +427,39 @@ def fts(
     if isinstance(norm, SupNorm):
         return _fts_sup(A0, A1, tau, alpha, beta, W, t_final, t_max, method)
     return _fts_m2(A0, A1, tau, alpha, beta, W, t_final, norm, t_max, method)
+
+
+def growth_on_grid(
+    A0: Array,
+    A1: Array,
+    tau: float | Array,
+    *,
+    norm: SupNorm | M2 | None = None,
+    weight=None,
+    t_max: float = 10.0,
+    method: RadauSteps | MethodOfSteps | Chebyshev | None = None,
+) -> tuple[Array, Array]:
+    """``(ts, G(ts))`` on the method's grid of ``[0, t_max]`` (as :func:`fts`, without the
+    horizon polish and the maximiser): what a design loss needs. ``tau > 0``."""
+    t_max = check_static_float("t_max", t_max, positive=True)
+    A0, A1, tau, W, norm, method = _prepare(A0, A1, tau, weight, norm, method, t_max)
+    if method is None:
+        raise ValueError("growth_on_grid needs tau > 0 (use fts for tau = 0)")
+    return _grid(A0, A1, tau, W, norm, t_max, method)
+
+
+@eqx.filter_jit
+def _grid(A0, A1, tau, W, norm, t_max, method):
+    if isinstance(norm, SupNorm):
+        grid = sup_growth.growth_grid(A0, A1, tau, W, method)
+        return grid.ts, grid.growth
+    if isinstance(method, Chebyshev):
+        grid = chebyshev_growth.growth_grid(
+            A0, A1, tau, W, norm.history_weight, t_max, method.n_times, method.N
+        )
+        return grid.ts, grid.growth
+    grid = fundamental_gramian.growth_grid(A0, A1, tau, W, norm.history_weight, t_max, method)
+    return grid.ts.reshape(-1), grid.growth.reshape(-1)
 
 
 def _summary(ts, growth, level, t_max, t_final):

@@ -55,7 +55,7 @@ __all__ = [
 ]
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def radau_iia(s: int) -> tuple[np.ndarray, np.ndarray]:
     """Radau IIA nodes ``c`` (``(s,)``, ``c_s = 1``) and matrix ``A`` (``(s, s)``) on ``[0, 1]``.
 
@@ -171,7 +171,7 @@ class FundamentalMatrix(eqx.Module):
     widths: Array
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def _eigen_stages(s: int):
     """The Radau matrix diagonalised, ``A = V diag(lam) V^-1``, one eigenvalue per conjugate pair.
 

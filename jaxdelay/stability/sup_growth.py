@@ -51,7 +51,7 @@ __all__ = ["SupGrid", "growth_at", "growth_grid", "maximiser", "row_growth_at"]
 NEWTON_STEPS = 3
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def _polynomial_maps(s: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Nodes ``theta = (0, c_1, ..., c_s)``, the monomial coefficients ``C`` (``coef = C v``) and
     the node antiderivatives ``Q`` (``F(theta_m) = (Q v)_m``, ``F(0) = 0``) of the degree-``s``
@@ -78,7 +78,8 @@ def _secant_newton(coef, lo, hi, a, b):
     ends of opposite signs: secant start, then Newton, kept inside; no gradient."""
     coef = jax.lax.stop_gradient(coef)
     s = coef.shape[0] - 1
-    dcoef = coef[1:] * jnp.arange(1, s + 1, dtype=coef.dtype).reshape((-1,) + (1,) * (coef.ndim - 1))
+    powers = jnp.arange(1, s + 1, dtype=coef.dtype).reshape((-1,) + (1,) * (coef.ndim - 1))
+    dcoef = coef[1:] * powers
     r = a + (b - a) * lo / jnp.where(lo != hi, lo - hi, 1.0)
     for _ in range(NEWTON_STEPS):
         p, dp = _horner(coef, r), _horner(dcoef, r)

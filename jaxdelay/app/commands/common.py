@@ -33,7 +33,7 @@ from jaxdelay.design import (
 from jaxdelay.design.sweep import delay_sweep
 from jaxdelay.document import Table
 from jaxdelay.paper.references import HORIZON, paper_reference
-from jaxdelay.stability import state_weight
+from jaxdelay.stability import M2, SupNorm, state_weight
 
 #: per-joint metrics of :meth:`PDDesign.metrics` ((n,) each) and loop-wide ones (scalars)
 PER_JOINT = ("tracking", "effort", "voltage")
@@ -51,7 +51,13 @@ TERMS = {
     "abscissa": lambda o, amp: AbscissaHinge(o.abscissa_target, o.abscissa, o.N),
     "theorem1": lambda o, amp: Theorem1Margin(o.alpha, o.beta, o.t_final, o.theorem1),
     "fts": lambda o, amp: FTSMargin(
-        o.alpha, o.beta, o.fts_target, state_weight(jnp.asarray(amp), FTS_BANDWIDTH), o.fts
+        o.alpha,
+        o.beta,
+        o.fts_target,
+        state_weight(jnp.asarray(amp), FTS_BANDWIDTH),
+        o.fts,
+        norm=SupNorm() if o.fts_norm == "sup" else M2(),
+        sharpness=o.fts_sharpness or None,
     ),
 }
 
