@@ -1,16 +1,18 @@
 """Cost and convergence of the exact finite-time-stability measure (jaxdelay.stability.fts).
 
-On the paper's loop linearised under the eq. (19) PD and under the learned PD, tau = 0.2 s:
+On the paper's loop linearised under the eq. (19) PD, the PID and the learned PD, tau = 0.2 s,
+robot weight:
 
-* cost of one :func:`~jaxdelay.stability.fts` grid by the method of steps (default mesh, and
-  refined) on [0, 1] s and [0, 10] s against one :func:`~jaxdelay.stability.spectral_abscissa`
-  call (N = 24), same loop, same process; compile times beside;
-* convergence: G at a few times by the method of steps (default, refined) and by the Chebyshev
-  discretisation at N = 24, 48, 96.
+* cost of one :func:`~jaxdelay.stability.fts` (sup norm: the fundamental matrix segment by
+  segment, the polished horizon and the maximiser) on [0, 1] s and [0, 10] s against one
+  :func:`~jaxdelay.stability.spectral_abscissa` call (N = 24), same loop, same process, and its
+  compile time; beside it the M2 norm's stacked method of steps (cost ~ (t_max / tau)^2);
+* convergence: sup-norm G at a few times on the default mesh and the refined one.
 
-Writes ``benchmarks/results/fts.json`` and prints a table.
+Writes ``benchmarks/results/fts.json`` and prints a table. ``--quick`` leaves out the M2 cost
+on [0, 10] s.
 
-    python benchmarks/fts.py [--repeats 3]
+    python benchmarks/fts.py [--repeats 3] [--quick]
 """
 
 from __future__ import annotations
@@ -41,29 +43,36 @@ def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--tau", type=float, default=0.2)
+    parser.add_argument("--quick", action="store_true")
     parser.add_argument("--out", default=str(Path(__file__).parent / "results"))
     args = parser.parse_args(argv)
     tau = args.tau
     plant, q0 = jd.paper_plant(), jd.paper.PAPER_Q0
+    ctrls = build_controllers(plant, q0)
     loops = {
-        "eq. (19) PD": loop_matrices(plant, build_controllers(plant, q0)["pd"], q0),
+        "eq. (19) PD": loop_matrices(plant, ctrls["pd"], q0),
+        "PID": loop_matrices(plant, ctrls["pid"], q0),
         "learned PD": loop_matrices(plant, learned_pd(), q0),
     }
-    R = st.state_weight(AMPLITUDE, BANDWIDTH)
-    steps, refined = st.MethodOfSteps(), st.MethodOfSteps().refined()
     rows, cost, conv = [], {}, {}
-    for name, (A0, A1, _) in loops.items():
+    for name, (A0, A1, nz) in loops.items():
+        R = st.state_weight(AMPLITUDE, BANDWIDTH, controller_states=nz)
         A0, A1 = jnp.asarray(A0), jnp.asarray(A1)
         a = jax.jit(partial(st.spectral_abscissa, N=24))
         _, c_a = timed(lambda a=a, A0=A0, A1=A1: jax.block_until_ready(a(A0, A1, tau)))
         t_a = best_time(
             lambda a=a, A0=A0, A1=A1: jax.block_until_ready(a(A0, A1, tau)), args.repeats
         )
-        for label, method in (("steps", steps), ("refined", refined)):
+        cases = [("sup", st.SupNorm(), st.RadauSteps()), ("M2", st.M2(), st.MethodOfSteps())]
+        for label, norm, method in cases:
             for t_max in (1.0, 10.0):
+                if args.quick and label == "M2" and t_max > 1.0:
+                    continue
 
-                def f(A0, A1, method=method, t_max=t_max):
-                    return st.fts(A0, A1, tau, 1.0, 2.0, weight=R, t_max=t_max, method=method)
+                def f(A0, A1, norm=norm, method=method, t_max=t_max, R=R):
+                    return st.fts(
+                        A0, A1, tau, 1.0, 2.0, norm=norm, weight=R, t_max=t_max, method=method
+                    )
 
                 f = jax.jit(f)
                 run = lambda f=f, A0=A0, A1=A1: jax.block_until_ready(f(A0, A1).margin)  # noqa: E731
@@ -78,27 +87,28 @@ def main(argv=None):
                     (
                         f"cost {key}",
                         f"fts {t_f * 1e3:.0f} ms (compile {c_f:.1f} s), abscissa N=24 "
-                        f"{t_a * 1e3:.0f} ms (compile {c_a:.1f} s), ratio {t_f / t_a:.2f}",
+                        f"{t_a * 1e3:.0f} ms, ratio {t_f / t_a:.2f}",
                     )
                 )
-        ts = np.array([1e-7, 1e-3, 0.1, 0.3, 0.5, 0.95])
+        ts = np.array([1e-7, 1e-6, 1e-3, 0.1, 0.3, 0.5, 0.95])
         conv[name] = {"ts": ts.tolist()}
-        for label, method in (
-            ("steps", steps),
-            ("refined", refined),
-            ("Chebyshev N=24", st.Chebyshev(24)),
-            ("Chebyshev N=48", st.Chebyshev(48)),
-            ("Chebyshev N=96", st.Chebyshev(96)),
-        ):
+        for label, method in (("default", st.RadauSteps()), ("refined", st.RadauSteps().refined())):
             g = np.asarray(st.worst_case_growth(A0, A1, tau, ts, weight=R, method=method))
             conv[name][label] = g.tolist()
-            rows.append((f"G {name}, {label}", ", ".join(f"{v:.7g}" for v in g)))
+            rows.append((f"sup G {name}, {label}", ", ".join(f"{v:.10g}" for v in g)))
+        change = np.max(np.abs(np.array(conv[name]["refined"]) / conv[name]["default"] - 1))
+        conv[name]["max_relative_change"] = float(change)
+        rows.append((f"sup G {name}, refined / default - 1", f"{change:.1e}"))
     for what, note in rows:
-        print(f"{what:40s} {note}")
+        print(f"{what:44s} {note}")
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     result = {
-        "machine": {"platform": platform.platform(), "cpus": os.cpu_count()},
+        "machine": {
+            "platform": platform.platform(),
+            "cpus": os.cpu_count(),
+            "load": os.getloadavg()[0],
+        },
         "tau": tau,
         "cost": cost,
         "convergence": conv,

@@ -157,7 +157,7 @@ def fts_comparison(
         "|v|_W = max_i w_i |v_i|; G from the fundamental matrix, and on the refined mesh) and in "
         f"M2 (L2 history); weight 'robot': positions / amplitude, velocities / (amplitude x "
         f"{BANDWIDTH:g} rad/s), integral states x {BANDWIDTH:g} rad/s / amplitude; max G and "
-        f"margin over [0, {t_max:g}] s",
+        f"margin over [0, {t_max:g}] s; T* = inf: FTS on all of [0, {t_max:g}] s",
         [
             "design",
             "weight",
@@ -194,10 +194,11 @@ def fts_comparison(
     findings += _explain(metrics, feedback)
     findings.append(
         "Why the horizons are what they are. A velocity row of the loop is x_i' = a22 x_i + "
-        "(delayed feedback): from a history at its bounds it settles within 1/|a22| (0.02-5 "
-        "us) at the ratio of the delayed gain to the motor's own damping. Where that ratio is "
-        "above beta/alpha the loop leaves its box in microseconds; where it is far below (eq. "
-        "19 PD, Kv = 0 and tiny Kp) the motors damp every velocity and no position moves. Past "
+        "(feedback): from a history at its bounds it settles within 1/|a22| (0.02-5 us) at up "
+        "to the ratio of the feedback to the motor's own damping. Where that ratio is above "
+        "beta/alpha the loop can leave its box in microseconds; where the delayed part is "
+        "negligible (eq. 19 PD: Kv = 0 and a tiny Kp) the motors damp every velocity and no "
+        "position moves. Past "
         "the microseconds, a position whose velocity sits at its bound (one amplitude per "
         f"1/{BANDWIDTH:g} s in the robot weight) doubles in 1/bandwidth = {1 / BANDWIDTH:g} s: "
         "that is the horizon at beta/alpha = 2 of the loops that move. M2 admits history "
@@ -216,16 +217,21 @@ def _mesh_change(ts, g, fine_ts, fine_g) -> float:
 
 
 def motor_feedback_ratio(A0, A1, weight, n_joints: int) -> tuple[float, float]:
-    """``(min, max)`` over the joints of the delayed feedback into each velocity row, in box
-    units, against that row's own damping: ``sum_j |A1_ij| w_i / w_j / |A0_ii|`` (the level the
-    velocity reaches within ``~1 / |A0_ii|`` from a history at its bounds, all else at rest)."""
+    """The feedback into the velocity rows against their own damping, in box units: the
+    largest over the joints of ``sum_j |A1_ij| w_i / w_j / |A0_ii|`` (delayed) and of the same
+    with the instantaneous couplings ``|A0_ij|, j != i`` added. From a history at its bounds,
+    a velocity row settles within ``~1 / |A0_ii|`` at no more than the second number."""
     A0, A1, w = np.asarray(A0), np.asarray(A1), np.sqrt(np.asarray(weight))
-    ratios = [
-        float(np.sum(np.abs(A1[i]) * w[i] / w) / abs(A0[i, i]))
-        for i in range(1, 2 * n_joints, 2)
-        if A0[i, i] != 0
-    ]
-    return min(ratios), max(ratios)
+    delayed, total = [], []
+    for i in range(1, 2 * n_joints, 2):
+        if A0[i, i] == 0:
+            continue
+        scale = w[i] / w / abs(A0[i, i])
+        coupling = np.abs(A0[i]) * scale
+        coupling[i] = 0.0
+        delayed.append(float(np.sum(np.abs(A1[i]) * scale)))
+        total.append(delayed[-1] + float(np.sum(coupling)))
+    return max(delayed), max(total)
 
 
 def _explain(metrics: dict, feedback: dict) -> list[str]:
@@ -233,7 +239,7 @@ def _explain(metrics: dict, feedback: dict) -> list[str]:
     notes = []
     for label, rows in metrics.items():
         robot = [r for r in rows if r["weight"] == "robot"]
-        lo, hi = feedback[label]
+        delayed, total = feedback[label]
         parts = []
         for r in robot:
             T, why = r["horizon"], ""
@@ -247,9 +253,9 @@ def _explain(metrics: dict, feedback: dict) -> list[str]:
                 f"{_fmt(r['theorem1_horizon'])}, M2 {_fmt(r['m2_horizon'])})"
             )
         notes.append(
-            f"{label}, robot weight: the delayed feedback into the motor velocities is "
-            f"{lo:.2g}-{hi:.2g} x the motors' own damping |a22|; max G "
-            f"{robot[0]['max_growth']:.3g}. " + "; ".join(parts) + "."
+            f"{label}, robot weight: the feedback into a motor velocity is up to {delayed:.2g} "
+            f"x the motor's own damping |a22| delayed, {total:.2g} x with the instantaneous "
+            f"coupling; max G {robot[0]['max_growth']:.3g}. " + "; ".join(parts) + "."
         )
     return notes
 

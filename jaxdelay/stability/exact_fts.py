@@ -51,6 +51,7 @@ computed on a shorter grid.
 from __future__ import annotations
 
 import dataclasses
+import warnings
 
 import equinox as eqx
 import jax
@@ -311,6 +312,9 @@ class FTSResult(eqx.Module):
             argmax of ``G`` on ``[0, t_final]``.
         growth_worst: ``G(t_worst)``.
         worst_row: sup norm: the state ``i*`` whose bound is reached first; M2: -1.
+        unresolved_kinks: sup norm: sign changes of the kernel left unsplit because a segment
+            held more than its capacity (:data:`jaxdelay.stability.sup_growth.KINK_CAPACITY`);
+            0 normally, and :func:`fts` warns otherwise. M2: 0.
         phi_zero: ``(n,)`` the maximising initial function's value ``phi(0)``.
         phi_nodes: ``(P, n)`` its history on ``[-tau, 0)`` at the times ``s_nodes`` (``(P,)``,
             ascending; a repeated time is a jump: interpolate linearly between the nodes).
@@ -325,6 +329,7 @@ class FTSResult(eqx.Module):
     t_worst: Array
     growth_worst: Array
     worst_row: Array
+    unresolved_kinks: Array
     phi_zero: Array
     phi_nodes: Array
     s_nodes: Array
@@ -425,7 +430,16 @@ def fts(
             return _fts_m2(A0, A1, tau, alpha, beta, W, t_final, norm, t_max, Chebyshev())
         return _fts_ode_sup(A0, A1, alpha, beta, W, t_final, t_max)
     if isinstance(norm, SupNorm):
-        return _fts_sup(A0, A1, tau, alpha, beta, W, t_final, t_max, method)
+        result = _fts_sup(A0, A1, tau, alpha, beta, W, t_final, t_max, method)
+        kinks = concrete_value(result.unresolved_kinks)
+        if kinks is not None and np.any(kinks > 0):
+            warnings.warn(
+                f"fts: {int(np.max(kinks))} sign changes of the kernel were integrated without "
+                "splitting (more than a segment's capacity): G may be off by the dense output's "
+                "error on those intervals; raise RadauSteps.steps_per_delay",
+                stacklevel=2,
+            )
+        return result
     return _fts_m2(A0, A1, tau, alpha, beta, W, t_final, norm, t_max, method)
 
 
@@ -524,6 +538,7 @@ def _fts_sup(A0, A1, tau, alpha, beta, W, t_final, t_max, method):
         t_worst=t_worst,
         growth_worst=jnp.exp(log_worst),
         worst_row=row,
+        unresolved_kinks=grid.unresolved_kinks,
         phi_zero=phi_zero,
         phi_nodes=phi_nodes,
         s_nodes=s_nodes,
@@ -569,6 +584,7 @@ def _fts_ode_sup(A0, A1, alpha, beta, W, t_final, t_max):
         t_worst=t_worst,
         growth_worst=jnp.exp(log_worst),
         worst_row=row,
+        unresolved_kinks=jnp.asarray(0),
         phi_zero=W_inv @ jnp.sign(V[row]),
         phi_nodes=jnp.zeros((2, n), A0.dtype),  # tau = 0: no history
         s_nodes=jnp.zeros(2, A0.dtype),
@@ -609,6 +625,7 @@ def _fts_m2(A0, A1, tau, alpha, beta, Lt, t_final, norm, t_max, method):
         t_worst=ts[k],
         growth_worst=growth[k],
         worst_row=jnp.asarray(-1),
+        unresolved_kinks=jnp.asarray(0),
         phi_zero=phi_zero,
         phi_nodes=phi_nodes,
         s_nodes=s_nodes,
