@@ -101,32 +101,41 @@ def _roots(v: Array, s: int) -> Array:
     return jnp.where(kink, _secant_newton(coef, lo, hi, a, b), jnp.nan)
 
 
-def _abs_integrals(v: Array, s: int, capacity: int) -> tuple[Array, Array]:
+def _abs_integrals(v: Array, s: int, capacity: int | None = None) -> tuple[Array, Array]:
     """``int_0^1 |p|`` of the node polynomials ``v`` (``(N, s + 1)``: one per row): ``(N,)``,
     and the count of sign changes beyond ``capacity`` (integrated as if without; 0 normally).
 
     Without a sign change between two nodes the piece is ``|F(theta_{q+1}) - F(theta_q)|``;
-    the few sub-intervals with one are gathered (at most ``capacity``) and split at the root.
+    a piece with one is split at the root. ``capacity`` (for large ``N``): only that many
+    pieces with a sign change are gathered and split; ``None``: every piece is treated.
     """
     theta, C, Q = _polynomial_maps(s)
     F = v @ jnp.asarray(Q.T, v.dtype)  # antiderivative at the nodes, (N, s + 1)
     left, right = F[:, :-1], F[:, 1:]
     base = jnp.sum(jnp.abs(right - left), axis=1)
     lo, hi = v[:, :-1], v[:, 1:]
-    kink = (lo * hi < 0).reshape(-1)
+    kink = lo * hi < 0
+    theta = jnp.asarray(theta, v.dtype)
+
+    def split(coef, lo, hi, a, b, Fa, Fb):
+        """``|F(r) - F(a)| + |F(b) - F(r)| - |F(b) - F(a)|`` at the root ``r`` in ``[a, b]``."""
+        r = _secant_newton(coef, lo, hi, a, b)
+        powers = jnp.arange(1, s + 2, dtype=v.dtype).reshape((-1,) + (1,) * (coef.ndim - 1))
+        F_r = _horner(jnp.concatenate([jnp.zeros_like(coef[:1]), coef / powers]), r)
+        return jnp.abs(F_r - Fa) + jnp.abs(Fb - F_r) - jnp.abs(Fb - Fa)
+
+    if capacity is None:
+        coef = (v @ jnp.asarray(C.T, v.dtype)).T[:, :, None]  # (s + 1, N, 1)
+        extra = split(coef, lo, hi, theta[:-1], theta[1:], left, right)
+        return base + jnp.sum(jnp.where(kink, extra, 0.0), axis=1), jnp.asarray(0)
+    kink = kink.reshape(-1)
     count = jnp.sum(kink)
     (flat,) = jnp.nonzero(kink, size=capacity, fill_value=0)
     valid = jnp.arange(capacity) < count
     row, q = flat // s, flat % s
     coef = (v[row] @ jnp.asarray(C.T, v.dtype)).T  # (s + 1, capacity)
-    theta = jnp.asarray(theta, v.dtype)
-    r = _secant_newton(coef, lo[row, q], hi[row, q], theta[q], theta[q + 1])
-    powers = jnp.arange(1, s + 2, dtype=v.dtype)[:, None]
-    anti = jnp.concatenate([jnp.zeros_like(coef[:1]), coef / powers])
-    F_r = _horner(anti, r)
-    Fa, Fb = left[row, q], right[row, q]
-    split = jnp.abs(F_r - Fa) + jnp.abs(Fb - F_r) - jnp.abs(Fb - Fa)
-    return base.at[row].add(jnp.where(valid, split, 0.0)), jnp.maximum(count - capacity, 0)
+    extra = split(coef, lo[row, q], hi[row, q], theta[q], theta[q + 1], left[row, q], right[row, q])
+    return base.at[row].add(jnp.where(valid, extra, 0.0)), jnp.maximum(count - capacity, 0)
 
 
 def _node_values(start: Array, stages: Array) -> Array:
@@ -139,7 +148,6 @@ def _sum_rows(Y: Array, widths: Array, s: int, capacity: int | None = None):
     ``(B,)``; returns ``(B, n)`` and the unresolved sign changes (``capacity``: default all)."""
     batch, n = Y.shape[0], Y.shape[-1]
     flat = jnp.moveaxis(Y, 1, -1).reshape(-1, s + 1)  # rows (b, i, j)
-    capacity = flat.shape[0] * s if capacity is None else capacity
     per_entry, dropped = _abs_integrals(flat, s, capacity)
     return jnp.sum(per_entry.reshape(batch, n, n), axis=-1) * widths[:, None], dropped
 
