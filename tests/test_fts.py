@@ -1,4 +1,6 @@
-"""Exact finite-time stability (jaxdelay.stability.fts) against truths that do not come from it.
+"""Exact finite-time stability (jaxdelay.stability.fts) in the M2 norm (``norm=M2()``) against
+truths that do not come from it. (The default measure is the sup norm of Definition 3,
+``SupNorm()``: tests/test_fts_sup.py.)
 
 * ``tau = 0``: ``G(t) = e^{2 a t}`` (scalar) and ``||R^{1/2} expm(A t) R^{-1/2}||_2^2`` (scipy).
 * scalar DDE ``x' = a x + b x(t - tau)``: the M2 Gramian of the map ``phi -> x(t)`` from the
@@ -22,6 +24,7 @@ from scipy.integrate import quad, solve_ivp
 
 from jaxdelay.paper.printed_matrices import paper_matrices
 from jaxdelay.stability import (
+    M2,
     Chebyshev,
     MethodOfSteps,
     fts,
@@ -66,9 +69,9 @@ def test_clenshaw_curtis_exact_for_polynomials():
 def test_ode_limit_scalar():
     a = -0.7
     ts = np.array([0.0, 0.5, 1.0, 3.0])
-    g = worst_case_growth(jnp.array([[a]]), jnp.array([[0.2]]), 0.0, ts)
+    g = worst_case_growth(jnp.array([[a]]), jnp.array([[0.2]]), 0.0, ts, norm=M2())
     assert np.allclose(g, np.exp(2 * (a + 0.2) * ts), rtol=1e-12)
-    res = fts(jnp.array([[a]]), jnp.array([[0.0]]), 0.0, 1.0, 2.0, t_max=2.0)
+    res = fts(jnp.array([[a]]), jnp.array([[0.0]]), 0.0, 1.0, 2.0, norm=M2(), t_max=2.0)
     assert np.allclose(res.growth, np.exp(2 * a * np.asarray(res.ts)), rtol=1e-10)
     assert np.isinf(res.horizon) and np.isclose(res.margin, np.log(2.0))
 
@@ -78,7 +81,7 @@ def test_ode_limit_matrix_weighted():
     A0, A1 = rng.normal(size=(3, 3)), 0.3 * rng.normal(size=(3, 3))
     R = np.array([1.0, 4.0, 0.25])
     ts = np.array([0.1, 0.7, 1.3])
-    g = worst_case_growth(A0, A1, 0.0, ts, weight=R)
+    g = worst_case_growth(A0, A1, 0.0, ts, norm=M2(), weight=R)
     S = np.diag(np.sqrt(R))
     ref = [np.linalg.norm(S @ sl.expm((A0 + A1) * t) @ np.linalg.inv(S), 2) ** 2 for t in ts]
     assert np.allclose(g, ref, rtol=1e-10)
@@ -89,9 +92,9 @@ def test_scalar_dde_method_of_steps_is_exact():
     a0, a1 = jnp.array([[A]]), jnp.array([[B]])
     ts = np.array([0.0, 0.3, 0.9, 1.0, 1.5, 2.5, 2.99])
     ref = np.array([exact_growth(t) for t in ts])
-    g = np.asarray(worst_case_growth(a0, a1, TAU, ts))
+    g = np.asarray(worst_case_growth(a0, a1, TAU, ts, norm=M2()))
     assert np.allclose(g, ref, rtol=1e-12)
-    res = fts(a0, a1, TAU, 1.0, 2.0, t_max=2.9)
+    res = fts(a0, a1, TAU, 1.0, 2.0, norm=M2(), t_max=2.9)
     grid = np.asarray(res.ts)
     keep = grid < 3.0
     ref = np.array([exact_growth(t) for t in grid[keep][::7]])
@@ -103,7 +106,9 @@ def test_scalar_dde_chebyshev_converges_in_N():
     ref = np.array([exact_growth(t) for t in ts])
     errs = []
     for N in (8, 16, 32):
-        g = worst_case_growth(jnp.array([[A]]), jnp.array([[B]]), TAU, ts, method=Chebyshev(N))
+        g = worst_case_growth(
+            jnp.array([[A]]), jnp.array([[B]]), TAU, ts, norm=M2(), method=Chebyshev(N)
+        )
         errs.append(np.max(np.abs(np.asarray(g) - ref) / ref))
     # the exact maximiser jumps at s = t - tau: algebraic convergence, ~1/N here
     assert errs[2] < 6e-3 and errs[2] < errs[1] < errs[0]
@@ -121,26 +126,32 @@ def test_stiff_row_method_of_steps_resolves_the_layer():
     A0, A1 = jnp.array([[a]]), jnp.array([[b]])
     ts = np.array([1e-9, 1e-7, 1e-6, 1e-4, 0.1])
     closed = np.exp(2 * a * ts) + tau * b**2 * np.expm1(2 * a * ts) / (2 * a)
-    g = np.asarray(worst_case_growth(A0, A1, tau, ts))
-    fine = np.asarray(worst_case_growth(A0, A1, tau, ts, method=MethodOfSteps().refined()))
+    g = np.asarray(worst_case_growth(A0, A1, tau, ts, norm=M2()))
+    fine = np.asarray(
+        worst_case_growth(A0, A1, tau, ts, norm=M2(), method=MethodOfSteps().refined())
+    )
     assert np.allclose(g, closed, rtol=1e-8) and np.allclose(fine, closed, rtol=1e-11)
     assert np.allclose(layer_lower_bound(A0, A1, tau, ts), closed, rtol=1e-12)
-    cheb = [float(worst_case_growth(A0, A1, tau, [1e-4], method=Chebyshev(N))[0]) for N in (8, 16)]
+    cheb = [
+        float(worst_case_growth(A0, A1, tau, [1e-4], norm=M2(), method=Chebyshev(N))[0])
+        for N in (8, 16)
+    ]
     assert cheb[0] < cheb[1] < 0.01 * closed[3]
 
 
 def test_fts_horizon_and_margin_scalar_dde():
     # unstable scalar DDE: G grows, crosses beta / alpha once
     a, b, tau = 0.3, 0.4, 0.5
-    res = fts(jnp.array([[a]]), jnp.array([[b]]), tau, 1.0, 3.0, t_max=3.0)
+    res = fts(jnp.array([[a]]), jnp.array([[b]]), tau, 1.0, 3.0, norm=M2(), t_max=3.0)
     T = float(res.horizon)
     assert 0 < T < 3.0
-    g_at = worst_case_growth(jnp.array([[a]]), jnp.array([[b]]), tau, [T])
+    g_at = worst_case_growth(jnp.array([[a]]), jnp.array([[b]]), tau, [T], norm=M2())
     assert np.isclose(float(g_at[0]), 3.0, rtol=2e-3)  # linear interpolation in ln G
     inside = np.asarray(res.ts) <= 3.0
     assert np.isclose(res.margin, np.log(3.0) - np.log(np.max(np.asarray(res.growth)[inside])))
     assert res.margin < 0 and np.isclose(res.growth[0], 1.0, rtol=1e-14)  # G(0) = 1 exactly
-    cheb = fts(jnp.array([[a]]), jnp.array([[b]]), tau, 1.0, 3.0, t_max=3.0, method=Chebyshev(32))
+    a0, a1 = jnp.array([[a]]), jnp.array([[b]])
+    cheb = fts(a0, a1, tau, 1.0, 3.0, norm=M2(), t_max=3.0, method=Chebyshev(32))
     # G_N(0) = 1 / (1 + w0) in the discrete norm; the horizon within the discretisation error
     assert np.isclose(cheb.growth[0], 1.0 / (1.0 + 0.5 / (32**2 - 1)), rtol=1e-12)
     assert abs(float(cheb.horizon) - T) < 0.02 * T
@@ -229,7 +240,7 @@ def test_brute_force_simulation_never_exceeds_G():
     A0 = np.array([[-0.5, 1.0], [-2.0, -0.3]])
     A1 = np.array([[0.0, 0.0], [-0.8, 0.4]])
     tau, R = 0.4, np.array([1.0, 0.5])
-    res = fts(A0, A1, tau, 1.0, 1e6, weight=R, t_max=2.0)
+    res = fts(A0, A1, tau, 1.0, 1e6, norm=M2(), weight=R, t_max=2.0)
     t_star, g_star = float(res.t_worst), float(res.growth_worst)
     assert t_star > tau
     phi = _linear_interpolant(res.s_nodes, res.phi_nodes)
@@ -237,7 +248,7 @@ def test_brute_force_simulation_never_exceeds_G():
     best = np.sum(x**2 * R) / _linear_norm2(phi, tau, R, np.asarray(res.phi_zero))
     assert 0.999 * g_star <= best <= g_star * (1 + 1e-6)  # the maximiser realises G
 
-    cheb = fts(A0, A1, tau, 1.0, 1e6, weight=R, t_max=2.0, method=Chebyshev(32, 41))
+    cheb = fts(A0, A1, tau, 1.0, 1e6, norm=M2(), weight=R, t_max=2.0, method=Chebyshev(32, 41))
     assert abs(float(cheb.growth_worst) - g_star) / g_star < 0.02  # discretisation error
 
     def ratio(values):
@@ -263,18 +274,21 @@ def test_stiff_paper_generator_expm_matches_scipy():
         assert np.max(np.abs(ours - ref)) <= 1e-9 * max(1.0, np.max(np.abs(ref)))
     # the grid propagation (one exponential, repeated products) agrees with direct exponentials
     method = Chebyshev(16, 11)
-    res = fts(A0, A1, 0.2, 1.0, 1e12, t_max=1.0, method=method)
+    res = fts(A0, A1, 0.2, 1.0, 1e12, norm=M2(), t_max=1.0, method=method)
     idx = jnp.array([0, 5, 20, 45, 50])
-    direct = worst_case_growth(A0, A1, 0.2, res.ts[idx], method=method)
+    direct = worst_case_growth(A0, A1, 0.2, res.ts[idx], norm=M2(), method=method)
     assert np.allclose(res.growth[idx], direct, rtol=1e-8)
 
 
+@pytest.mark.slow
 def test_gradients_match_finite_differences():
+    """M2 margin and horizon by jacfwd against central differences (slow: the sup norm is the
+    default measure now; its gradients are checked in tests/test_fts_sup.py)."""
     a, tau = 0.2, 0.5
 
     @jax.jit
     def margin_and_horizon(b):
-        r = fts(jnp.array([[a]]), jnp.array([[b]]), tau, 1.0, 3.0, t_max=3.0)
+        r = fts(jnp.array([[a]]), jnp.array([[b]]), tau, 1.0, 3.0, norm=M2(), t_max=3.0)
         return jnp.stack([r.margin, r.horizon])
 
     b, h = 0.4, 1e-5
@@ -288,18 +302,21 @@ def test_gradients_match_finite_differences():
 
     def g(t):
         A0, A1 = jnp.array([[-1.0]]), jnp.array([[0.5]])
-        return worst_case_growth(A0, A1, t, [1.3], method=method)[0]
+        return worst_case_growth(A0, A1, t, [1.3], norm=M2(), method=method)[0]
 
     fd = (float(g(0.6 + h)) - float(g(0.6 - h))) / (2 * h)
     assert np.isclose(float(jax.grad(g)(0.6)), fd, rtol=1e-6)
 
 
+@pytest.mark.slow
 def test_vmap_over_delay_and_gain():
+    """M2 under jit/vmap over tau and a gain (slow: the sup norm is the default measure now; its
+    jit/vmap is checked in tests/test_fts_sup.py)."""
     A0 = jnp.array([[-1.0]])
     steps = MethodOfSteps(segments=5)
 
     def margin(tau, b, method=steps):
-        return fts(A0, jnp.array([[b]]), tau, 1.0, 2.0, t_max=1.5, method=method).margin
+        return fts(A0, jnp.array([[b]]), tau, 1.0, 2.0, norm=M2(), t_max=1.5, method=method).margin
 
     taus = jnp.array([0.3, 0.45, 0.6])
     bs = jnp.array([0.5, 0.9, 1.3])
@@ -318,21 +335,28 @@ def test_state_weight_layout_and_errors():
     with pytest.raises(ValueError, match="tau"):
         fts(jnp.eye(2), jnp.eye(2), -1.0, 1.0, 2.0)
     with pytest.raises(ValueError, match="weight"):
-        worst_case_growth(jnp.eye(2), jnp.eye(2), 0.1, [0.0], weight=[1.0, -1.0])
+        worst_case_growth(jnp.eye(2), jnp.eye(2), 0.1, [0.0], norm=M2(), weight=[1.0, -1.0])
     with pytest.raises(ValueError, match="t_final"):
-        fts(jnp.eye(2), jnp.eye(2), 0.1, 1.0, 2.0, t_max=1.0, t_final=2.0)
+        fts(jnp.eye(2), jnp.eye(2), 0.1, 1.0, 2.0, norm=M2(), t_max=1.0, t_final=2.0)
     with pytest.raises(ValueError, match="Chebyshev.N"):
         Chebyshev(1)
     with pytest.raises(ValueError, match="steps_per_delay"):
         MethodOfSteps(steps_per_delay=24)
     with pytest.raises(ValueError, match="at most 400"):
-        fts(jnp.eye(2), jnp.eye(2), 1e-3, 1.0, 2.0, t_max=1.0)
+        fts(jnp.eye(2), jnp.eye(2), 1e-3, 1.0, 2.0, norm=M2(), t_max=1.0)
     with pytest.raises(ValueError, match="segments"):
-        jax.jit(lambda t: fts(-jnp.eye(1), jnp.eye(1), t, 1.0, 2.0, t_max=1.0).margin)(0.5)
+        m2_margin = jax.jit(
+            lambda t: fts(-jnp.eye(1), jnp.eye(1), t, 1.0, 2.0, norm=M2(), t_max=1.0).margin
+        )
+        m2_margin(0.5)
     with pytest.raises(ValueError, match="method"):
-        fts(jnp.eye(2), jnp.eye(2), 0.1, 1.0, 2.0, method="steps")
+        fts(jnp.eye(2), jnp.eye(2), 0.1, 1.0, 2.0, norm=M2(), method="steps")
     with pytest.raises(ValueError, match="layer_levels"):
-        fts(1e25 * jnp.eye(1), jnp.eye(1), 0.1, 1.0, 2.0, t_max=0.2)
+        fts(1e25 * jnp.eye(1), jnp.eye(1), 0.1, 1.0, 2.0, norm=M2(), t_max=0.2)
+    with pytest.raises(ValueError, match="history_weight"):
+        M2(history_weight=0.0)
+    with pytest.raises(TypeError):
+        fts(jnp.eye(2), jnp.eye(2), 0.1, 1.0, 2.0, history_weight=2.0)  # now M2(history_weight=)
 
 
 def test_fts_hinge_is_the_negative_part_of_the_margin():
@@ -340,14 +364,26 @@ def test_fts_hinge_is_the_negative_part_of_the_margin():
 
     a, b, tau = 0.3, 0.4, 0.5
     for beta in (1.5, 50.0):
-        r = fts(jnp.array([[a]]), jnp.array([[b]]), tau, 1.0, beta, t_max=3.0)
-        assert np.isclose(fts_hinge(r.growth, r.ts, 1.0, beta, 3.0), max(-float(r.margin), 0.0))
+        r = fts(jnp.array([[a]]), jnp.array([[b]]), tau, 1.0, beta, norm=M2(), t_max=3.0)
+        exact = max(-float(r.margin), 0.0)
+        assert np.isclose(fts_hinge(r.growth, r.ts, 1.0, beta, 3.0), exact)
+        assert np.isclose(fts_hinge(r.growth, r.ts, 1.0, beta, 3.0, sharpness=None), exact)
+        # the smooth hinge: above the exact one by at most ln(1 + #times) / p
+        p = 50.0
+        n_times = int(np.sum(np.asarray(r.ts) <= 3.0 * (1 + 1e-12)))
+        soft = float(fts_hinge(r.growth, r.ts, 1.0, beta, 3.0, sharpness=p))
+        assert exact < soft <= exact + np.log(1 + n_times) / p + 1e-12
 
 
 @pytest.mark.slow
 def test_design_fts_term_gradient_matches_finite_differences():
-    """The exact-FTS loss term on the paper robot (learned PD gains, tau = 0.2 s)."""
-    from jaxdelay.design import pd_design
+    """The exact-FTS loss term in M2 (exact hinge) on the paper robot (learned PD gains, tau =
+    0.2 s). pd_design's term is the sup norm now (the default measure); its G is a max over
+    rows, and at these gains a second row takes over as Kv[4] grows (a one-sided derivative),
+    so the M2 term is swapped in here."""
+    import equinox as eqx
+
+    from jaxdelay.design import FTS_BANDWIDTH, FTSMargin, pd_design
     from jaxdelay.paper import PAPER_Q0, paper_plant
     from jaxdelay.paper.fts_table import LEARNED_PD
     from jaxdelay.paper.references import AMPLITUDE, paper_reference
@@ -365,6 +401,10 @@ def test_design_fts_term_gradient_matches_finite_differences():
         beta=2.0,
         fts_target=0.4,
     )
+    R = state_weight(jnp.asarray(AMPLITUDE), FTS_BANDWIDTH)
+    m2_term = FTSMargin(1.0, 2.0, 0.4, R, 1.0, norm=M2(), sharpness=None).at_delay(0.2)
+    assert isinstance(design.problem.terms[-1], FTSMargin)
+    design = eqx.tree_at(lambda d: d.problem.terms[-1], design, m2_term)
     g = {k: jnp.asarray(v) for k, v in LEARNED_PD.items()}
     loss, grad = jax.value_and_grad(design.loss)(g)
     assert loss > 0
@@ -382,8 +422,8 @@ def test_full_weight_equals_identity_weight_in_transformed_coordinates():
     L = np.array([[1.0, 0.0], [0.7, 0.5]])
     T, Ti = L.T, np.linalg.inv(L.T)
     ts = [0.2, 0.9]
-    g_R = worst_case_growth(A0, A1, 0.5, ts, weight=L @ L.T)
-    g_I = worst_case_growth(T @ A0 @ Ti, T @ A1 @ Ti, 0.5, ts)
+    g_R = worst_case_growth(A0, A1, 0.5, ts, norm=M2(), weight=L @ L.T)
+    g_I = worst_case_growth(T @ A0 @ Ti, T @ A1 @ Ti, 0.5, ts, norm=M2())
     assert np.allclose(g_R, g_I, rtol=1e-9)
 
 
@@ -396,15 +436,20 @@ def _learned_loop():
     return A0, A1, np.asarray(state_weight(AMPLITUDE, BANDWIDTH))
 
 
+@pytest.mark.slow
 def test_stiff_learned_loop_converges_under_refinement():
-    """The learned PD loop (|a22| up to 4e7 1/s, delayed velocity feedback): G at the layer
-    peak, after the first echo and later agrees with the refined mesh (2x steps, 2 more Gauss
-    points) to 1e-6, where the Chebyshev G_N doubles from N = 24 to 48 (benchmarks/fts.py)."""
+    """M2 (slow: the sup norm is the default measure now; its refinement on this loop is
+    checked in tests/test_fts_sup.py). The learned PD loop (|a22| up to 4e7 1/s, delayed
+    velocity feedback): G at the layer peak, after the first echo and later agrees with the
+    refined mesh (2x steps, 2 more Gauss points) to 1e-6, where the Chebyshev G_N doubles from
+    N = 24 to 48 (benchmarks/fts.py)."""
     A0, A1, R = _learned_loop()
     ts = np.array([1e-7, 0.2 + 1e-7, 0.3, 0.55])
     method = MethodOfSteps(segments=3)
-    g = np.asarray(worst_case_growth(A0, A1, 0.2, ts, weight=R, method=method))
-    fine = np.asarray(worst_case_growth(A0, A1, 0.2, ts, weight=R, method=method.refined()))
+    g = np.asarray(worst_case_growth(A0, A1, 0.2, ts, norm=M2(), weight=R, method=method))
+    fine = np.asarray(
+        worst_case_growth(A0, A1, 0.2, ts, norm=M2(), weight=R, method=method.refined())
+    )
     assert np.allclose(g, fine, rtol=1e-6)
     assert g[0] > 1e6 and g[0] > g[1] > g[3]  # the spike, then decaying echoes
 
@@ -415,7 +460,7 @@ def test_stiff_learned_loop_maximiser_realises_G_in_simulation():
     history nodes) from the maximiser at the peak of G: the simulated growth reaches G within
     1 % and does not exceed it; random histories stay below."""
     A0, A1, R = _learned_loop()
-    res = fts(A0, A1, 0.2, 1.0, 1e9, weight=R, t_max=0.4)
+    res = fts(A0, A1, 0.2, 1.0, 1e9, norm=M2(), weight=R, t_max=0.4)
     t_star, g_star = float(res.t_worst), float(res.growth_worst)
     assert 0 < t_star < 1e-5 and g_star > 1e6
     phi = _linear_interpolant(res.s_nodes, res.phi_nodes)
@@ -438,7 +483,7 @@ def test_nonlinear_paper_loop_from_the_maximiser_reaches_G():
     from jaxdelay.reference import JointStep
 
     A0, A1, R = _learned_loop()
-    res = fts(A0, A1, 0.2, 1.0, 1e9, weight=R, t_max=0.4)
+    res = fts(A0, A1, 0.2, 1.0, 1e9, norm=M2(), weight=R, t_max=0.4)
     t_star, g_star = float(res.t_worst), float(res.growth_worst)
     phi = _linear_interpolant(res.s_nodes, res.phi_nodes)
     phi0 = np.asarray(res.phi_zero)
@@ -463,7 +508,7 @@ def test_nonlinear_paper_loop_from_the_maximiser_reaches_G():
 def test_traced_delay_with_too_few_segments_is_nan_not_a_short_grid():
     A0, A1 = jnp.array([[-1.0]]), jnp.array([[0.5]])
     method = MethodOfSteps(segments=2)
-    margin = jax.jit(lambda t: fts(A0, A1, t, 1.0, 2.0, t_max=1.0, method=method).margin)
+    margin = jax.jit(lambda t: fts(A0, A1, t, 1.0, 2.0, norm=M2(), t_max=1.0, method=method).margin)
     assert np.isfinite(margin(0.4)) and np.isnan(margin(0.2))  # 3 x 0.2 < 1
-    g = worst_case_growth(A0, A1, 0.2, [0.5, 0.7], method=method)
+    g = worst_case_growth(A0, A1, 0.2, [0.5, 0.7], norm=M2(), method=method)
     assert np.isfinite(g[0]) and np.isnan(g[1])

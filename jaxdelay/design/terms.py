@@ -245,10 +245,11 @@ class FTSMargin(AbstractLinearizationTerm):
     zero iff the loop is finite-time stable on ``[0, horizon]``.
 
     With ``sharpness = p`` (default 20) the hinge is smooth (:func:`jaxdelay.stability.fts_hinge`):
-    ``(1/p) ln(1 + sum_t exp(p (ln G(t) - ln(beta / alpha))))`` over the grid times, a soft
-    maximum over time and the hinge in one, at most ``ln(1 + #times) / p`` above the exact
-    hinge: its gradient vanishes nowhere, so a design inside the FTS set still feels the bound
-    it approaches. ``sharpness=None`` is the exact hinge (flat inside, steep outside).
+    ``(1/p) ln(1 + sum_{t, i} exp(p (ln g_i(t) - ln(beta / alpha))))`` over the grid times and,
+    for the sup norm, the states (``G = max_i g_i``), a soft maximum and the hinge in one, at
+    most ``ln(1 + #terms) / p`` above the exact hinge: its gradient vanishes nowhere (also
+    where the worst state changes), so a design inside the FTS set still feels the bound it
+    approaches. ``sharpness=None`` is the exact hinge (flat inside, steep outside).
 
     Args:
         alpha, beta: > 0 (bounds on norms for the sup norm, on squared norms for M2).
@@ -348,5 +349,6 @@ class FTSMargin(AbstractLinearizationTerm):
             weight=self.state_weight,
             t_max=self.horizon,
             method=self.method,
+            rows=isinstance(self.norm, SupNorm) and self.sharpness is not None,
         )
         return fts_hinge(growth, ts, self.alpha, self.beta, self.horizon, self.sharpness)

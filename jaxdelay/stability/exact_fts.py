@@ -452,21 +452,27 @@ def growth_on_grid(
     weight=None,
     t_max: float = 10.0,
     method: RadauSteps | MethodOfSteps | Chebyshev | None = None,
+    rows: bool = False,
 ) -> tuple[Array, Array]:
     """``(ts, G(ts))`` on the method's grid of ``[0, t_max]`` (as :func:`fts`, without the
-    horizon polish and the maximiser): what a design loss needs. ``tau > 0``."""
+    horizon polish and the maximiser): what a design loss needs. ``tau > 0``.
+
+    ``rows=True`` (sup norm): ``G`` per state, ``(K, n)``, whose maximum over the states is
+    ``G`` (a loss can take a soft maximum over both)."""
     t_max = check_static_float("t_max", t_max, positive=True)
     A0, A1, tau, W, norm, method = _prepare(A0, A1, tau, weight, norm, method, t_max)
     if method is None:
         raise ValueError("growth_on_grid needs tau > 0 (use fts for tau = 0)")
-    return _grid(A0, A1, tau, W, norm, t_max, method)
+    if rows and not isinstance(norm, SupNorm):
+        raise ValueError("growth_on_grid(rows=True) needs norm=SupNorm()")
+    return _grid(A0, A1, tau, W, norm, t_max, method, rows)
 
 
 @eqx.filter_jit
-def _grid(A0, A1, tau, W, norm, t_max, method):
+def _grid(A0, A1, tau, W, norm, t_max, method, rows=False):
     if isinstance(norm, SupNorm):
         grid = sup_growth.growth_grid(A0, A1, tau, W, method)
-        return grid.ts, grid.growth
+        return grid.ts, grid.rows if rows else grid.growth
     if isinstance(method, Chebyshev):
         grid = chebyshev_growth.growth_grid(
             A0, A1, tau, W, norm.history_weight, t_max, method.n_times, method.N
@@ -638,16 +644,20 @@ def fts_hinge(growth: Array, ts: Array, alpha, beta, t_target, sharpness=None) -
 
     ``sharpness`` ``p`` (``None``: the exact hinge) makes it smooth: ``(1/p) ln(1 + sum_t
     exp(p (ln G(t) - ln(beta / alpha))))``, a soft maximum over the grid times and the hinge in
-    one, above the exact hinge by at most ``ln(1 + #times) / p``: zero gradient nowhere, so a
-    design that sits inside the FTS set still feels the bound it approaches. ``growth``,
-    ``ts``: ``(K,)`` grid values from :func:`fts`.
+    one, above the exact hinge by at most ``ln(1 + #terms) / p``: zero gradient nowhere, so a
+    design that sits inside the FTS set still feels the bound it approaches. ``ts``: ``(K,)``
+    grid times; ``growth``: ``(K,)`` grid values from :func:`fts`, or ``(K, n)`` per state
+    (:func:`growth_on_grid` with ``rows=True``: the soft maximum then runs over the states too).
     """
     inside = ts <= t_target + 1e-12 * ts[-1]
+    if growth.ndim == 2:
+        inside = jnp.broadcast_to(inside[:, None], growth.shape)
     excess = jnp.log(growth) - jnp.log(beta / alpha)
     if sharpness is None:
         return jnp.maximum(jnp.max(jnp.where(inside, excess, -jnp.inf)), 0.0)
     p = float(sharpness)
-    terms = jnp.concatenate([jnp.zeros(1, excess.dtype), jnp.where(inside, p * excess, -jnp.inf)])
+    terms = jnp.where(inside, p * excess, -jnp.inf).reshape(-1)
+    terms = jnp.concatenate([jnp.zeros(1, excess.dtype), terms])
     return jax.nn.logsumexp(terms) / p
 
 

@@ -86,7 +86,9 @@ class RadauSteps(eqx.Module):
             finest offset is ``tau 2^-(log2 m + L)``).
         sublevels: geometric offsets per octave ``d`` (ratio ``2^{-1/d}``): the boundary layers
             of stiff rows need ``d >= 3`` for 1e-11.
-        stages: Radau IIA stages ``s`` per interval (order ``2 s - 1`` at the mesh points).
+        stages: Radau IIA stages ``s`` per interval (order ``2 s - 1`` at the mesh points), at
+            most 8: the eigenbasis of the Radau matrix that decouples the stages has condition
+            number 330 at ``s = 6``, 1200 at 7, 4200 at 8 (rounding: 1e-11 at 6 and 7, 1e-9 at 8).
         segments: delay intervals ``K`` computed (``None``: ``ceil(t_max / tau)``, needs a
             concrete ``tau``); ``X`` covers ``[0, K tau]``; cost grows like ``K``.
     """
@@ -104,7 +106,7 @@ class RadauSteps(eqx.Module):
         for name, low, high in (
             ("layer_levels", 1, 200),
             ("sublevels", 1, 8),
-            ("stages", 2, 12),
+            ("stages", 2, 8),
         ):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int) or not low <= v <= high:
@@ -141,7 +143,8 @@ class RadauSteps(eqx.Module):
 def check_resolution(A0, tau, method: RadauSteps) -> None:
     """Refuse (when the values are known) rows too stiff for the finest mesh interval:
     ``||A0||_1 tau 2^-(log2 m + L) <= 0.01`` (the layer must start inside the geometric mesh)."""
-    a0, t = concrete_value(A0), concrete_value(tau)
+    a0 = concrete_value(A0)
+    t = None if tau is None else concrete_value(tau)
     if a0 is None or t is None:
         return
     finest = float(t) * method.offsets()[1]

@@ -101,6 +101,18 @@ def _roots(v: Array, s: int) -> Array:
     return jnp.where(kink, _secant_newton(coef, lo, hi, a, b), jnp.nan)
 
 
+#: sign changes between values below this fraction of the batch's largest are rounding noise
+#: (a decayed layer): they move the integral by less than that fraction and are not split
+NOISE_LEVEL = 1e-13
+
+
+def _sign_changes(v: Array) -> Array:
+    """``(..., s)``: where consecutive node values (last axis) change sign, noise left out."""
+    lo, hi = v[..., :-1], v[..., 1:]
+    floor = NOISE_LEVEL * jax.lax.stop_gradient(jnp.max(jnp.abs(v)))
+    return (lo * hi < 0) & (jnp.maximum(jnp.abs(lo), jnp.abs(hi)) > floor)
+
+
 def _abs_integrals(v: Array, s: int, capacity: int | None = None) -> tuple[Array, Array]:
     """``int_0^1 |p|`` of the node polynomials ``v`` (``(N, s + 1)``: one per row): ``(N,)``,
     and the count of sign changes beyond ``capacity`` (integrated as if without; 0 normally).
@@ -114,7 +126,7 @@ def _abs_integrals(v: Array, s: int, capacity: int | None = None) -> tuple[Array
     left, right = F[:, :-1], F[:, 1:]
     base = jnp.sum(jnp.abs(right - left), axis=1)
     lo, hi = v[:, :-1], v[:, 1:]
-    kink = lo * hi < 0
+    kink = _sign_changes(v)
     theta = jnp.asarray(theta, v.dtype)
 
     def split(coef, lo, hi, a, b, Fa, Fb):
@@ -310,7 +322,10 @@ def maximiser(A0, A1, tau, t, W, grid: SupGrid, method: RadauSteps, rows, step):
     # two nodes per piece, u ascending -> s = t - tau - u descending
     u_nodes = jnp.stack([edges[..., :-1], edges[..., 1:]], axis=-1).reshape(-1)
     v_nodes = jnp.stack([value, value], axis=-2).reshape(-1, n)
-    s_nodes = (t - tau - u_nodes)[::-1]
+    # masked pieces sit at zero width on the window's edges: give them a neighbour's value
+    live = jnp.broadcast_to(valid[:, None, None, None], value.shape[:-1] + (2,)).reshape(-1)
+    v_nodes = v_nodes[_nearest_live(live)]
+    s_nodes = jax.lax.cummax((t - tau - u_nodes)[::-1])  # ascending, rounding included
     phi_nodes = (v_nodes @ W_inv.T)[::-1]
     # the rest of [-tau, 0]: where u < 0 (t < tau) the history does not act
     s_end = t - tau - lo
@@ -318,3 +333,12 @@ def maximiser(A0, A1, tau, t, W, grid: SupGrid, method: RadauSteps, rows, step):
     s_nodes = jnp.concatenate([s_nodes, jnp.stack([s_end, 0.0])])
     phi_nodes = jnp.concatenate([phi_nodes, jnp.stack([tail, tail])])
     return row, phi_zero, s_nodes, phi_nodes
+
+
+def _nearest_live(live: Array) -> Array:
+    """Index of the last live entry at or before each position (the first live one where none
+    is before)."""
+    idx = jnp.arange(live.shape[0])
+    before = jax.lax.cummax(jnp.where(live, idx, -1))
+    first = jnp.argmax(live)
+    return jnp.where(before >= 0, before, first)
