@@ -171,8 +171,11 @@ def _rms(e):
     return float(np.sqrt(np.mean(np.square(e))))
 
 
+@pytest.mark.slow
 def test_simulation_section_short(tmp_path):
-    """Short runs of every simulation against closed forms: the proposed law at tau = 0 makes
+    """(Slow, 2-2.5 min: the closed forms of the proposed law are also checked, on the loop
+    itself, by tests/test_closed_loop.py.) Short runs of every simulation against closed forms:
+    the proposed law at tau = 0 makes
     every joint's error obey e'' + 10 e' + 25 e = 0 (exact model, Kp = 25, Kv = 10), so all joints
     share one normalised RMS error, (1 + 5 s) e^{-5 s} after the step and (2 pi 0.1) t e^{-5 t}
     for the sinusoid; joint 1 under PID against an independent scipy solution, tau = 0 and 0.2."""

@@ -33,7 +33,7 @@ def test_chebyshev_degree_rule_names_the_range(bad):
         lambda N: st.spectral_abscissa(A0, A1, 1.0, N=N),
         lambda N: st.rightmost_roots(A0, A1, 1.0, k=1, N=N),
         lambda N: tau_chart(A0, A1, [0.5, 1.0], N=N),
-        lambda N: st.worst_case_growth(A0, A1, 1.0, [0.3], method=st.Chebyshev(N)),
+        lambda N: st.worst_case_growth(A0, A1, 1.0, [0.3], norm=st.M2(), method=st.Chebyshev(N)),
         lambda N: chebyshev_nodes(N),
         lambda N: clenshaw_curtis_weights(N),
     ],
