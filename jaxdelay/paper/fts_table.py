@@ -97,7 +97,8 @@ def fts_comparison(
     Returns ``(table, figure spec (file ``figure_name``), findings, metrics)``;
     ``metrics[label]`` holds the numbers of each row (JSON-ready). Cost per loop and weight: one
     sup-norm :func:`~jaxdelay.stability.fts` vmapped over the pairs (one grid, a polished
-    horizon per pair), the same on the refined mesh (the convergence check), and one M2 grid.
+    horizon per pair), its grid on the refined mesh (the convergence check: G at the shared
+    grid times) and one M2 grid.
     ``amplitude``: the joint amplitudes of the robot weight (default the paper robot's).
     """
     method = RadauSteps() if method is None else method
@@ -111,23 +112,22 @@ def fts_comparison(
         metrics[label] = []
         for wname, w in {"robot": R, "identity": None}.items():
             # G does not depend on (alpha, beta): one grid serves every pair
-            sup, fine = (
-                jax.vmap(
-                    lambda b, A0=A0, A1=A1, w=w, m=m: fts(
-                        A0, A1, tau, 1.0, b, weight=w, t_max=t_max, method=m
-                    )
-                )(betas)
-                for m in (method, method.refined())
-            )
+            sup = jax.vmap(
+                lambda b, A0=A0, A1=A1, w=w: fts(
+                    A0, A1, tau, 1.0, b, weight=w, t_max=t_max, method=method
+                )
+            )(betas)
             ts, g = np.asarray(sup.ts[0]), np.asarray(sup.growth[0])
             inside = ts <= t_max
-            worst_change = max(worst_change, _mesh_change(ts, g, fine.ts[0], fine.growth[0]))
+            fine = growth_on_grid(A0, A1, tau, weight=w, t_max=t_max, method=method.refined())
+            change = _mesh_change(ts, g, *fine)
+            worst_change = max(worst_change, change)
             m2_ts, m2_g = growth_on_grid(A0, A1, tau, norm=M2(), weight=w, t_max=t_max)
             m2_ts, m2_g = np.asarray(m2_ts), np.asarray(m2_g)
             for p, (alpha, beta) in enumerate(pairs):
                 r = beta / alpha
                 t1h = float(theorem1(A0, A1, tau, alpha, beta).horizon)
-                T, T2 = float(sup.horizon[p]), float(fine.horizon[p])
+                T = float(sup.horizon[p])
                 worst = state_name(int(sup.worst_row[p]), n_joints)
                 row = dict(
                     weight=wname,
@@ -135,7 +135,7 @@ def fts_comparison(
                     beta=beta,
                     theorem1_horizon=t1h,
                     horizon=T,
-                    horizon_refined=T2,
+                    refined_growth_change=change,
                     worst_state=worst if np.isfinite(T) else None,
                     max_growth=float(np.max(g[inside])),
                     margin=float(sup.margin[p]),
@@ -146,7 +146,7 @@ def fts_comparison(
                 metrics[label].append(row)
                 ratio = T / t1h if t1h > 0 else float("inf")
                 rows.append(
-                    [label, wname, r, t1h, T, T2, row["worst_state"] or "-", row["max_growth"],
+                    [label, wname, r, t1h, T, row["worst_state"] or "-", row["max_growth"],
                      row["margin"], row["m2_horizon"], ratio]
                 )  # fmt: skip
             if wname == "robot":
@@ -154,7 +154,7 @@ def fts_comparison(
     table = Table(
         f"Finite-time stability at tau = {tau} s: Theorem 1 against the exact horizon in the "
         "paper's own norm (Definition 3: |phi(s)|_W <= alpha for every s, |x(t)|_W < beta, "
-        "|v|_W = max_i w_i |v_i|; G from the fundamental matrix, and on the refined mesh) and in "
+        "|v|_W = max_i w_i |v_i|; G from the fundamental matrix) and in "
         f"M2 (L2 history); weight 'robot': positions / amplitude, velocities / (amplitude x "
         f"{BANDWIDTH:g} rad/s), integral states x {BANDWIDTH:g} rad/s / amplitude; max G and "
         f"margin over [0, {t_max:g}] s; T* = inf: FTS on all of [0, {t_max:g}] s",
@@ -164,7 +164,6 @@ def fts_comparison(
             "beta/alpha",
             "Theorem 1 horizon [s]",
             "sup-norm T* [s]",
-            "T* (refined mesh)",
             "bound reached by",
             "max G",
             "margin",
