@@ -35,17 +35,19 @@ Two norms of the initial function, chosen by a typed ``norm`` argument:
   exponentials, :mod:`jaxdelay.stability.fundamental_gramian`; cost ``(t_max / tau)^2``) or
   :class:`Chebyshev` (the pseudospectral generator; not converged on stiff loops).
 
-Since ``sup_s |phi(s)|_R <= ||phi||_{M2} / ...`` fails in general (M2 is weaker), the M2 value
-is **not** a bound on the paper's FTS; :class:`SupNorm` is the measure of Definition 3.
+M2 gives only a sufficient condition for Definition 3 (``||phi||_M2^2 <= (1 + kappa) sup_s
+|phi(s)|_R^2``), and a loose one on stiff loops, through the spikes it admits:
+:class:`SupNorm` is the measure of Definition 3.
+
 ``tau = 0``: ``phi -> e^{(A0 + A1) t} phi(0)``, ``G = ||W e^{(A0 + A1) t} W^-1||_inf`` (sup norm)
 or ``||L^T e^{(A0 + A1) t} L^-T||_2^2`` (M2).
 
 Everything is traceable: ``jit``/``vmap`` over ``tau`` and the matrices (hence gains), and
 ``grad`` of ``margin`` and ``horizon`` (the horizon by the implicit-function theorem at the
 polished crossing, ``dT/dp = -dG/dp / dG/dt``). Under ``jit``/``vmap`` over ``tau`` the methods
-need a static segment count (``RadauSteps(segments=K)``, ``MethodOfSteps(segments=K)``) and
-``tau > 0``; where ``(K + 1) tau < t_max`` the horizon and the margin are NaN rather than
-computed on a shorter grid.
+need a static segment count (``RadauSteps(segments=K)`` covers ``[0, K tau]``,
+``MethodOfSteps(segments=K)`` ``[0, (K + 1) tau)``) and ``tau > 0``; where that falls short of
+``t_max`` the horizon and the margin are NaN rather than computed on a shorter grid.
 """
 
 from __future__ import annotations

@@ -28,8 +28,9 @@ ceil(s / 2) n^3`` flops for ``K`` segments of ``P`` intervals), unlike the stack
 block-Toeplitz exponential of :mod:`jaxdelay.stability.fundamental_gramian` (``K^2``).
 
 Accuracy, measured against that exact exponential on the learned paper loop (|a22| = 4.2e7
-1/s, tau = 0.2 s, 5 segments): 2e-7 relative at ``d = 1, s = 6``; 4e-12 at the defaults
-``d = 3, s = 6``. ``RadauSteps.refined()`` is the check.
+1/s, tau = 0.2 s, 5 segments): 2e-7 relative with one geometric offset per octave (``d = 1``,
+``s = 6``), 1.3e-11 at the defaults ``d = 3, s = 6`` (rounding in the eigenbasis, cond 330,
+sets that floor). ``RadauSteps.refined()`` is the check.
 """
 
 from __future__ import annotations
@@ -262,8 +263,9 @@ def fundamental_matrix(
 
 class PartialStep(eqx.Module):
     """One collocation step of width ``delta`` from the start of mesh interval ``g``, on every
-    segment: ``start`` (``(J, n, n)``, ``X(k tau + o_g)``) and ``stages`` (``(J, s, n, n)``, ``X``
-    at ``k tau + o_g + c_i delta``; the last is ``X(k tau + o_g + delta)``)."""
+    segment ``k = 0 .. K - 1``: ``start`` (``(K, n, n)``, ``X(k tau + o_g)``) and ``stages``
+    (``(K, s, n, n)``, ``X`` at ``k tau + o_g + c_i delta``; the last is ``X(k tau + o_g +
+    delta)``)."""
 
     start: Array
     stages: Array
