@@ -191,20 +191,45 @@ def fts_comparison(
         "root finding on G; 'bound reached by' names the state whose box is left first.",
     ]
     findings += _explain(metrics, feedback)
-    findings.append(
-        "Why the horizons are what they are. A velocity row of the loop is x_i' = a22 x_i + "
-        "(feedback): from a history at its bounds it settles within 1/|a22| (0.02-5 us) at up "
-        "to the ratio of the feedback to the motor's own damping. Where that ratio is above "
-        "beta/alpha the loop can leave its box in microseconds; where the delayed part is "
-        "negligible (eq. 19 PD: Kv = 0 and a tiny Kp) the motors damp every velocity and no "
-        "position moves. Past "
-        "the microseconds, a position whose velocity sits at its bound (one amplitude per "
-        f"1/{BANDWIDTH:g} s in the robot weight) doubles in 1/bandwidth = {1 / BANDWIDTH:g} s: "
-        "that is the horizon at beta/alpha = 2 of the loops that move. M2 admits history "
-        "spikes of width 1/|a22| at little cost, so its horizons are femtoseconds; the sup "
-        "norm does not, and its horizons are the ones a user can act on."
-    )
+    findings.append(_why(loops, metrics, n_joints))
     return table, fig, findings, metrics
+
+
+def _why(loops: dict, metrics: dict, n_joints: int) -> str:
+    """The mechanism behind the horizons, with this robot's numbers."""
+    damping = np.concatenate(
+        [np.abs(np.diag(np.asarray(A0))[1 : 2 * n_joints : 2]) for A0, _, _ in loops.values()]
+    )
+    damping = damping[damping > 0]
+    text = "Why the horizons are what they are. "
+    if damping.size:
+        lo, hi = float(np.min(damping)), float(np.max(damping))
+        text += (
+            f"A velocity row is q_i'' = a22 q_i' + (feedback), with |a22| = {lo:.2g}-{hi:.2g} "
+            f"1/s here: from a history at its bounds a velocity settles within 1/|a22| "
+            f"({1 / hi:.2g}-{1 / lo:.2g} s) at up to the ratio of the feedback to its own "
+            "damping (per loop above). Where that ratio is above beta/alpha the loop can leave "
+            "its box that fast; where the delayed part is negligible, the damping holds every "
+            "velocity and no position moves. "
+        )
+    text += (
+        "Later, a position whose velocity sits at its bound (one amplitude per "
+        f"1/{BANDWIDTH:g} s in the robot weight) moves one amplitude in 1/bandwidth = "
+        f"{1 / BANDWIDTH:g} s: the horizon at beta/alpha = 2 of the loops that move."
+    )
+    pairs = [
+        (r["m2_horizon"], r["horizon"]) for rows in metrics.values() for r in rows
+        if r["weight"] == "robot"
+    ]  # fmt: skip
+    spiky = [(m2, sup) for m2, sup in pairs if m2 < 1e-3 * sup]
+    if spiky:
+        m2, sup = min(spiky)
+        text += (
+            " M2 admits history spikes of width 1/|a22| at little cost: its horizons reach "
+            f"{m2:.1e} s where the sup norm's is {_fmt(sup)}, which is why the sup norm of "
+            "Definition 3 is the measure."
+        )
+    return text
 
 
 def _mesh_change(ts, g, fine_ts, fine_g) -> float:
