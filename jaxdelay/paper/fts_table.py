@@ -110,6 +110,10 @@ def fts_comparison(
         R = state_weight(amplitude, BANDWIDTH, controller_states=nz)
         feedback[label] = motor_feedback_ratio(A0, A1, R, n_joints)
         metrics[label] = []
+        # Theorem 1 uses the identity norm: one horizon per pair, whatever the weight
+        theorem1_horizons = [
+            float(theorem1(A0, A1, tau, alpha, beta).horizon) for alpha, beta in pairs
+        ]
         for wname, w in {"robot": R, "identity": None}.items():
             # G does not depend on (alpha, beta): one grid serves every pair
             sup = jax.vmap(
@@ -126,7 +130,7 @@ def fts_comparison(
             m2_ts, m2_g = np.asarray(m2_ts), np.asarray(m2_g)
             for p, (alpha, beta) in enumerate(pairs):
                 r = beta / alpha
-                t1h = float(theorem1(A0, A1, tau, alpha, beta).horizon)
+                t1h = theorem1_horizons[p]
                 T = float(sup.horizon[p])
                 worst = state_name(int(sup.worst_row[p]), n_joints)
                 row = dict(
