@@ -320,7 +320,9 @@ def test_a_blow_up_before_overflow_is_a_failure_with_its_time():
     assert int(sol.result) == RESULTS.BOUND_EXCEEDED
     # x = exp(40 t) passes 1e8 at t = ln(1e8) / 40 = 0.4605 s (closed form), within a step
     assert abs(float(sol.divergence_time) - np.log(1e8) / 40) <= 1e-3 + 1e-9
-    assert np.all(np.isfinite(np.asarray(sol.xs)))
+    # finite up to the first state beyond the bound; NaN after it (test_probe_solver.py)
+    kept = np.asarray(sol.ts) <= float(sol.divergence_time)
+    assert np.all(np.isfinite(np.asarray(sol.xs)[kept]))
     with pytest.raises(Exception, match="beyond divergence_bound"):
         sol.raise_if_failed()
     free = solve_dde(_grow, jnp.ones(1), 0.0, 1.0, 1e-3)  # no bound: only non-finite counts

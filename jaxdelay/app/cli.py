@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import re
 import signal
 import sys
 
@@ -57,7 +58,7 @@ def _design_run(args) -> int:
 
     config = _config(args)
     check_output_dir(args.out)
-    metrics = COMMANDS[args.command].run(config, args.out)
+    metrics = COMMANDS[args.command].run(config, args.out, restart=args.restart, force=args.force)
     print(f"wrote {args.out}/report.md, metrics.json, arrays.npz and figures/")
     if args.command == "compare":
         for ref, r in metrics["tracking_ratio_learned_over_formula"].items():
@@ -127,6 +128,18 @@ def _add_design_command(sub, name: str):
         cmd.add_argument("--num", type=int, help="number of delays (sweep.num)")
     else:
         cmd.add_argument("--steps", type=int, help="adam step budget (optimize.steps)")
+    cmd.add_argument(
+        "--restart",
+        action="store_true",
+        help="recompute from scratch in DIR: remove the stages, checkpoint and results an "
+        "earlier run wrote there (nothing else), e.g. after an input file changed",
+    )
+    cmd.add_argument(
+        "--force",
+        action="store_true",
+        help="take over DIR's lock file when it holds no process id (damaged) or one of another "
+        "host, which cannot be checked; never the lock of a live run on this host",
+    )
     cmd.set_defaults(func=_design_run)
 
 
@@ -201,12 +214,14 @@ def main(argv=None) -> int:
     signal.signal(signal.SIGINT, signal.default_int_handler)
     try:
         return args.func(args)
+    except OSError as e:  # a file that cannot be read or written: its path is in the message
+        # (first: a damaged file of a run is an OSError and, as it was before, a ValueError)
+        text = re.sub(r"^\[Errno \w+\] ", "", str(e))  # "[Errno 28]" says less than strerror
+        print(f"jaxdelay {args.command}: error: {text}", file=sys.stderr)
+        return 1
     except ValueError as e:
         print(f"jaxdelay {args.command}: error: {e}", file=sys.stderr)
         return 2
-    except OSError as e:  # a file that cannot be read or written: its path is in the message
-        print(f"jaxdelay {args.command}: error: {e}", file=sys.stderr)
-        return 1
     except KeyboardInterrupt:
         return _interrupted(args, hard_exit=argv is None)
 

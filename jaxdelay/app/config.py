@@ -4,9 +4,11 @@ A configuration is a :class:`Config` of frozen dataclasses, one per TOML section
 (:class:`RobotConfig` with its :class:`MotorsConfig`, :class:`ProblemConfig`,
 :class:`ObjectiveConfig`, :class:`OptimizeConfig`, :class:`SweepConfig`, :class:`CompareConfig`).
 Each field's type annotation is its type; its ``metadata`` holds a one-line meaning and the
-allowed range (``lo``/``hi`` inclusive, ``positive``: > 0, ``choices``). Defaults of the
-settings that configure a library function are read from that function's signature
-(:func:`_default_of`), not copied.
+allowed range (``lo``/``hi`` inclusive, ``below``: exclusive, ``positive``: > 0, ``choices``;
+for a list ``length`` and ``norm_hi``). Every number is finite, and every one that could hang a
+run, exhaust memory or overflow float64 when huge (counts, weights, motor constants) has an upper
+bound too. Defaults of the settings that configure a library function are read from that
+function's signature (:func:`_default_of`), not copied.
 
 :func:`resolve` merges the defaults, a TOML file (read with :mod:`tomllib`) and
 ``section.key=value`` overrides, and checks everything before any output is written: an unknown
@@ -67,6 +69,23 @@ MOTOR_KEYS = ("R_R", "J_M", "N_v", "C_M", "C_E", "N_m", "F")
 #: fewest simulation steps a horizon may be cut into (problem.dt, problem.eval_dt, sweep.dt)
 MIN_STEPS = 10
 
+# Upper bounds of the keys that would otherwise only be "finite": a huge value there hangs a run
+# (a step or delay count), exhausts memory or overflows float64 in the model (a weight or a
+# motor constant of 1e300). Each is far beyond any real use.
+#: largest count of steps, delays or chunks (optimize.steps, sweep.num, compare.sweep_num, ...)
+COUNT_MAX = 100_000
+#: largest loss weight (objective.*) and bound (alpha, beta, clip_norm)
+WEIGHT_MAX = 1e12
+#: range of the DC-motor constants of [robot.motors] (the paper's span 9e-9 .. 7.4e4)
+MOTOR_MIN, MOTOR_MAX = 1e-12, 1e9
+MOTOR_RANGE = dict(positive=True, lo=MOTOR_MIN, hi=MOTOR_MAX)
+#: largest |q0| and reference amplitude [m or rad]: no arm travels 1 km or 160 turns
+JOINT_MAX = 1e3
+#: largest |gravity| [m/s^2] (about 100 g)
+GRAVITY_MAX = 1e3
+#: largest voltage [V] of the effort and voltage terms
+VOLTAGE_MAX = 1e6
+
 
 class ConfigError(ValueError):
     """A configuration that cannot be run; the message names the key."""
@@ -78,7 +97,8 @@ def _default_of(function, name: str):
 
 
 def _key(default, help: str, **rules):
-    """A dataclass field with its meaning and range (``lo``, ``hi``, ``positive``, ``choices``)."""
+    """A dataclass field with its meaning and range (``lo``, ``hi``, ``below``, ``positive``,
+    ``choices``, ``why_lo``; lists: ``length``, ``norm_hi``; see :func:`_check_number`)."""
     if isinstance(default, list):
         return field(default_factory=lambda: tuple(default), metadata={"help": help, **rules})
     return field(default=default, metadata={"help": help, **rules})
@@ -94,13 +114,20 @@ class MotorsConfig:
     (one per joint) or a table ``joint name -> number``. Empty: the preset's motors (an URDF robot
     needs them all but F)."""
 
-    R_R: PerJoint = _key((), "armature resistance [ohm]", positive=True)
-    J_M: PerJoint = _key((), "rotor inertia [kg m^2]", positive=True)
-    N_v: PerJoint = _key((), "velocity reduction N_v [-]", positive=True)
-    C_M: PerJoint = _key((), "torque constant [N m / A]", positive=True)
-    C_E: PerJoint = _key((), "counter-EMF coefficient [V s / rad]", lo=0.0)
-    N_m: PerJoint = _key((), "torque reduction N_m [-]", positive=True)
-    F: PerJoint = _key((), "viscous friction [N m s / rad] (default 0)", lo=0.0)
+    R_R: PerJoint = _key((), "armature resistance [ohm]", **MOTOR_RANGE)
+    J_M: PerJoint = _key((), "rotor inertia [kg m^2]", **MOTOR_RANGE)
+    N_v: PerJoint = _key((), "velocity reduction N_v [-]", **MOTOR_RANGE)
+    C_M: PerJoint = _key((), "torque constant [N m / A]", **MOTOR_RANGE)
+    # C_E = 0 (no back-EMF) is a valid DCMotors model, but the commands measure gains in units
+    # of the back-EMF gain N_v C_E (the PID baseline of `stability`, the (Kp, Kv) map, the
+    # reports), which are then all 0 or 0/0: refused here rather than crashing midway
+    C_E: PerJoint = _key(
+        (), "counter-EMF coefficient [V s / rad]", **MOTOR_RANGE,
+        why_lo="no back-EMF (C_E = 0) is refused, since gains are measured in units of the "
+        "back-EMF gain N_v C_E (the PID baseline, the (Kp, Kv) map)",
+    )  # fmt: skip
+    N_m: PerJoint = _key((), "torque reduction N_m [-]", **MOTOR_RANGE)
+    F: PerJoint = _key((), "viscous friction [N m s / rad] (default 0)", lo=0.0, hi=MOTOR_MAX)
 
 
 @dataclass(frozen=True)
@@ -110,15 +137,32 @@ class RobotConfig:
     preset: str = _key(
         "paper", "built-in robot, or 'urdf' (set by robot.urdf)", choices=(*PRESETS, "urdf")
     )
-    urdf: str = _key("", "URDF file of a serial chain, relative to the config file")
+    urdf: str = _key("", "URDF file of a serial chain, relative to the config file (kept as "
+                     "written; see urdf_dir)")  # fmt: skip
     base: str = _key("", "URDF link fixed to the world ('': the tree's root)")
     tip: str = _key("", "URDF link at the end effector ('': follow the chain)")
-    q0: PerJoint = _key((), "rest configuration [m / rad] ((): the preset's, or zeros)")
-    gravity: tuple[float, ...] = _key([0.0, 0.0, -9.81], "gravity in the base frame [m/s^2]")
+    q0: PerJoint = _key((), "rest configuration [m / rad] ((): the preset's, or zeros)",
+                        lo=-JOINT_MAX, hi=JOINT_MAX)  # fmt: skip
+    gravity: tuple[float, ...] = _key(
+        [0.0, 0.0, -9.81], "gravity in the base frame [m/s^2]", length=3,
+        what=" (x, y, z in the base frame [m/s^2])", norm_hi=GRAVITY_MAX, unit=" m/s^2",
+    )  # fmt: skip
     amplitude: PerJoint = _key(
-        (), "reference amplitudes [m / rad] ((): 10 mm prismatic, 0.1 rad revolute)", positive=True
-    )
+        (), "reference amplitudes [m / rad] ((): 10 mm prismatic, 0.1 rad revolute)", positive=True,
+        hi=JOINT_MAX,
+    )  # fmt: skip
     motors: MotorsConfig = field(default_factory=MotorsConfig)
+    #: the directory a relative ``urdf`` is found from: the config file's, or the working
+    #: directory for an override (set by :func:`resolve`). Not a key: :func:`dumps` leaves it
+    #: out and equality ignores it, so that a run directory records the path as the user wrote
+    #: it and identifies the file by its content (``jaxdelay.app.run_directory``), wherever the
+    #: project lies.
+    urdf_dir: str = field(default="", compare=False, repr=False, metadata={"internal": True})
+
+    @property
+    def urdf_path(self) -> Path:
+        """The URDF file: ``urdf`` as written, from ``urdf_dir`` (an absolute ``urdf`` as is)."""
+        return Path(self.urdf_dir, self.urdf)
 
 
 @dataclass(frozen=True)
@@ -130,7 +174,8 @@ class ProblemConfig:
     t1: float = _key(2.0, "training horizon [s]", positive=True)
     dt: float = _key(0.004, "training step [s]", positive=True)
     eval_dt: float = _key(0.001, "step of the evaluation runs [s]", positive=True)
-    omega0: float = _key(100.0, "omega0 of the eq. (19) formula gains [rad/s]", positive=True)
+    omega0: float = _key(100.0, "omega0 of the eq. (19) formula gains [rad/s]", positive=True,
+                         hi=1e6)  # fmt: skip
 
 
 @dataclass(frozen=True)
@@ -139,15 +184,18 @@ class ObjectiveConfig:
     maps to one typed term of :mod:`jaxdelay.design` (``jaxdelay.app.commands.common.TERMS``)
     and each setting's default is that term's."""
 
-    tracking: float = _key(1.0, "weight of the normalised ISE", lo=0.0)
-    effort: float = _key(0.0, "weight of the mean squared voltage", lo=0.0)
-    voltage: float = _key(0.0, "weight of the voltage-limit excess", lo=0.0)
-    abscissa: float = _key(0.0, "weight of the spectral-abscissa hinge [s]", lo=0.0)
-    theorem1: float = _key(0.0, "weight of the Theorem-1 margin hinge", lo=0.0)
-    fts: float = _key(0.0, "weight of the exact-FTS margin hinge", lo=0.0)
+    tracking: float = _key(1.0, "weight of the normalised ISE", lo=0.0, hi=WEIGHT_MAX)
+    effort: float = _key(0.0, "weight of the mean squared voltage", lo=0.0, hi=WEIGHT_MAX)
+    voltage: float = _key(0.0, "weight of the voltage-limit excess", lo=0.0, hi=WEIGHT_MAX)
+    abscissa: float = _key(0.0, "weight of the spectral-abscissa hinge [s]", lo=0.0,
+                           hi=WEIGHT_MAX)  # fmt: skip
+    theorem1: float = _key(0.0, "weight of the Theorem-1 margin hinge", lo=0.0, hi=WEIGHT_MAX)
+    fts: float = _key(0.0, "weight of the exact-FTS margin hinge", lo=0.0, hi=WEIGHT_MAX)
+    # the exact FTS norm steps through ceil(horizon / tau) delay segments: 100 s is 500 of them
+    # at the paper's tau = 0.2 s, where 1e6 s would hang
     fts_target: float = _key(
         _default_of(FTSMargin, "horizon"), "exact FTS: horizon the fts term asks for [s]",
-        positive=True,
+        positive=True, hi=100.0,
     )  # fmt: skip
     fts_norm: str = _key(
         "sup", "exact FTS: norm of the initial function, 'sup' (the paper's Definition 3: "
@@ -156,26 +204,29 @@ class ObjectiveConfig:
     )  # fmt: skip
     fts_sharpness: float = _key(
         _default_of(FTSMargin, "sharpness"), "exact FTS: sharpness p of the smooth hinge "
-        "(0: the exact hinge)", lo=0.0,
+        "(0: the exact hinge)", lo=0.0, hi=1e4,
     )  # fmt: skip
     u_scale: float = _key(
-        _default_of(Effort, "u_scale"), "voltage scale of the effort term [V]", positive=True
-    )
-    u_max: float = _key(_default_of(VoltageExcess, "u_max"), "voltage limit [V]", positive=True)
+        _default_of(Effort, "u_scale"), "voltage scale of the effort term [V]", positive=True,
+        hi=VOLTAGE_MAX,
+    )  # fmt: skip
+    u_max: float = _key(_default_of(VoltageExcess, "u_max"), "voltage limit [V]", positive=True,
+                        hi=VOLTAGE_MAX)  # fmt: skip
     alpha: float = _key(
         _default_of(Theorem1Margin, "alpha"), "Theorem 1 and FTS: bound on the initial function "
-        "(Theorem 1 and fts_norm = 'm2': its squared norm)", positive=True,
+        "(Theorem 1 and fts_norm = 'm2': its squared norm)", positive=True, hi=WEIGHT_MAX,
     )  # fmt: skip
     beta: float = _key(
         _default_of(Theorem1Margin, "beta"), "Theorem 1 and FTS: bound on the state "
-        "(Theorem 1 and fts_norm = 'm2': its squared norm)", positive=True,
+        "(Theorem 1 and fts_norm = 'm2': its squared norm)", positive=True, hi=WEIGHT_MAX,
     )  # fmt: skip
     t_final: float = _key(
-        _default_of(Theorem1Margin, "t_final"), "Theorem 1: time of the margin [s]", lo=0.0
-    )
+        _default_of(Theorem1Margin, "t_final"), "Theorem 1: time of the margin [s]", lo=0.0,
+        hi=1e6,
+    )  # fmt: skip
     abscissa_target: float = _key(
         _default_of(AbscissaHinge, "target"), "decay rate the abscissa term asks for [1/s]",
-        lo=0.0,
+        lo=0.0, hi=1e6,
     )  # fmt: skip
     N: int = _key(_default_of(DesignProblem, "N"), "Chebyshev degree of the spectrum", lo=4,
                   hi=200)  # fmt: skip
@@ -190,24 +241,30 @@ class OptimizeConfig:
     ``minimize``'s (0.05, 20, 1e-4, made for any loss): on the paper robot they converge from
     eq. (19) in about 110 steps (README, "Learning the gains")."""
 
-    steps: int = _key(_default_of(minimize, "max_steps"), "adam step budget", lo=1)
+    steps: int = _key(_default_of(minimize, "max_steps"), "adam step budget", lo=1, hi=COUNT_MAX)
+    # a step of adam moves each log-gain by about the learning rate: 10 is a factor e^10 a step
     learning_rate: float = _key(
-        _default_of(learn_scan, "learning_rate"), "adam learning rate (log-gains)", positive=True
-    )
+        _default_of(learn_scan, "learning_rate"), "adam learning rate (log-gains)", positive=True,
+        hi=10.0,
+    )  # fmt: skip
     b1: float = _key(
         _default_of(minimize, "b1"),
         "adam momentum (first-moment decay; 0.5 halves the steps)",
         lo=0.0,
+        below=1.0,  # minimize's range: b1 = 1 never forgets the first gradient
     )
-    patience: int = _key(15, "early stop after this many steps without progress", lo=1)
-    rtol: float = _key(1e-3, "relative improvement that counts as progress", lo=0.0)
+    patience: int = _key(15, "early stop after this many steps without progress", lo=1,
+                         hi=COUNT_MAX)  # fmt: skip
+    rtol: float = _key(1e-3, "relative improvement that counts as progress", lo=0.0, hi=1.0)
     clip_norm: float = _key(
-        _default_of(minimize, "clip_norm"), "gradient clipping (global norm)", positive=True
-    )
+        _default_of(minimize, "clip_norm"), "gradient clipping (global norm)", positive=True,
+        hi=WEIGHT_MAX,
+    )  # fmt: skip
     checkpoint_every: int = _key(
-        _default_of(minimize, "checkpoint_every"), "steps between optimizer.ckpt checkpoints", lo=1
-    )
-    td_init: float = _key(0.1, "initial derivative time Kv / Kp [s]", positive=True)
+        _default_of(minimize, "checkpoint_every"), "steps between optimizer.ckpt checkpoints", lo=1,
+        hi=COUNT_MAX,
+    )  # fmt: skip
+    td_init: float = _key(0.1, "initial derivative time Kv / Kp [s]", positive=True, hi=1e3)
     parametrization: str = _key(
         PARAMETRIZATIONS[0],  # the name of learn's default, DerivativeTime
         "optimised variables: log(Kp, Kv/Kp) or log(Kp, Kv)",
@@ -221,16 +278,19 @@ class SweepConfig:
 
     tau_min: float = _key(0.0, "smallest delay [s]", lo=0.0)
     tau_max: float = _key(0.4, "largest delay [s]", lo=0.0)
-    num: int = _key(256, "number of delays", lo=1)
-    chunk: int = _key(64, "delays per saved chunk (resume granularity)", lo=1)
+    num: int = _key(256, "number of delays", lo=1, hi=COUNT_MAX)
+    chunk: int = _key(64, "delays per saved chunk (resume granularity)", lo=1, hi=COUNT_MAX)
     t1: float = _key(2.0, "horizon of the swept simulations [s]", positive=True)
     dt: float = _key(0.002, "step of the swept simulations [s]", positive=True)
     learned: str = _key("", "optimize/compare run directory whose gains are swept too ('': none)")
-    reoptimize: int = _key(0, "delays at which the gains are re-optimised (0: skip)", lo=0)
-    reoptimize_steps: int = _key(60, "adam steps of each re-optimisation", lo=1)
+    # each re-optimisation is an adam run of its own: 1000 of them is already hours
+    reoptimize: int = _key(0, "delays at which the gains are re-optimised (0: skip)", lo=0,
+                           hi=1000)  # fmt: skip
+    reoptimize_steps: int = _key(60, "adam steps of each re-optimisation", lo=1, hi=COUNT_MAX)
     map_kp: tuple[float, ...] = _key([1.0, 2.0, 4.0, 8.0, 16.0], "Kp / (N_v C_E) grid [rad/s]",
-                                     lo=0.0)  # fmt: skip
-    map_kv: tuple[float, ...] = _key([0.0, 0.1, 0.3, 1.0], "Kv / (N_v C_E) grid", lo=0.0)
+                                     lo=0.0, hi=1e6)  # fmt: skip
+    map_kv: tuple[float, ...] = _key([0.0, 0.1, 0.3, 1.0], "Kv / (N_v C_E) grid", lo=0.0,
+                                     hi=1e6)  # fmt: skip
 
 
 @dataclass(frozen=True)
@@ -238,7 +298,8 @@ class CompareConfig:
     """``[compare]``: the references both gain sets are evaluated on, and their delay sweep."""
 
     references: tuple[str, ...] = _key(list(REFERENCES), "references evaluated", choices=REFERENCES)
-    sweep_num: int = _key(32, "delays in the robustness sweep of both gain sets", lo=1)
+    sweep_num: int = _key(32, "delays in the robustness sweep of both gain sets", lo=1,
+                          hi=COUNT_MAX)  # fmt: skip
     sweep_tau_max: float = _key(0.4, "largest delay of that sweep [s]", lo=0.0)
 
 
@@ -276,7 +337,31 @@ def _fail(where: str, msg: str):
     raise ConfigError(f"config key '{where}': {msg}")
 
 
+def _num(x) -> str:
+    return str(x) if isinstance(x, int) else f"{x:g}"
+
+
+def _allowed(rules: dict) -> str:
+    """The range of a number as an interval, e.g. ``[1, 100000]``, ``(0, 1e+06]``, ``[0, 1)``."""
+    lo = "(0" if rules.get("positive") and rules.get("lo") is None else (
+        f"[{_num(rules['lo'])}" if rules.get("lo") is not None else "(-inf")  # fmt: skip
+    if rules.get("below") is not None:
+        return f"{lo}, {_num(rules['below'])})"
+    return f"{lo}, {_num(rules['hi'])}]" if rules.get("hi") is not None else f"{lo}, inf)"
+
+
+def _out_of_range(where: str, rules: dict, relation: str, v, why: str | None = None):
+    """``must be <relation> (allowed: <interval>), got v[; why]``; the interval where the key has
+    bounds on both sides (one side alone is the relation itself)."""
+    upper = rules.get("hi") is not None or rules.get("below") is not None
+    lower = rules.get("positive") or rules.get("lo") is not None
+    span = f" (allowed: {_allowed(rules)})" if upper and lower else ""
+    _fail(where, f"must be {relation}{span}, got {v!r}{'; ' + why if why else ''}")
+
+
 def _check_number(where: str, kind: type, rules: dict, v):
+    """A finite number within the key's range: ``positive`` (> 0), ``lo`` (>=), ``hi`` (<=),
+    ``below`` (<); ``why_lo``, where given, says why the lower bound is what it is."""
     if isinstance(v, bool) or not isinstance(v, int | float):
         _fail(where, f"expected a number, got {type(v).__name__} {v!r}")
     if kind is int:
@@ -288,11 +373,13 @@ def _check_number(where: str, kind: type, rules: dict, v):
     if not math.isfinite(v):
         _fail(where, f"must be finite, got {v!r}")
     if rules.get("positive") and not v > 0:
-        _fail(where, f"must be > 0, got {v!r}")
+        _out_of_range(where, rules, "> 0", v, rules.get("why_lo"))
     if rules.get("lo") is not None and v < rules["lo"]:
-        _fail(where, f"must be >= {rules['lo']}, got {v!r}")
+        _out_of_range(where, rules, f">= {_num(rules['lo'])}", v, rules.get("why_lo"))
     if rules.get("hi") is not None and v > rules["hi"]:
-        _fail(where, f"must be <= {rules['hi']}, got {v!r}")
+        _out_of_range(where, rules, f"<= {_num(rules['hi'])}", v)
+    if rules.get("below") is not None and not v < rules["below"]:
+        _out_of_range(where, rules, f"< {_num(rules['below'])}", v)
     return v
 
 
@@ -305,10 +392,21 @@ def _check_str(where: str, rules: dict, v):
 
 
 def _check_list(where: str, item: type, rules: dict, v):
+    """A non-empty list, each entry checked; ``length``: exactly that many entries, ``norm_hi``:
+    a bound on the Euclidean norm (with ``unit``, for the message)."""
     if not isinstance(v, list | tuple) or not v:
         _fail(where, f"expected a non-empty list, got {v!r}")
+    if rules.get("length") is not None and len(v) != rules["length"]:
+        _fail(where, f"expected a list of {rules['length']} numbers{rules.get('what', '')}, got "
+                     f"{len(v)}: {list(v)!r}")  # fmt: skip
     check = _check_str if item is str else lambda w, r, x: _check_number(w, item, r, x)
-    return tuple(check(f"{where}[{i}]", rules, x) for i, x in enumerate(v))
+    values = tuple(check(f"{where}[{i}]", rules, x) for i, x in enumerate(v))
+    if rules.get("norm_hi") is not None:
+        norm = math.hypot(*values)  # inf where the squares overflow: also refused
+        if not norm <= rules["norm_hi"]:
+            _fail(where, f"its norm must be <= {_num(rules['norm_hi'])}{rules.get('unit', '')}, "
+                         f"got {norm:g} ({list(values)!r})")  # fmt: skip
+    return values
 
 
 def _check_per_joint(where: str, rules: dict, v):
@@ -344,7 +442,8 @@ def _build(cls, given: dict, where: str):
         if key not in names:
             if not where:
                 _fail(key, f"unknown section; allowed: {names}")
-            _fail(f"{where}.{key}", f"unknown key; allowed: {names}")
+            keys = [f.name for f in dataclasses.fields(cls) if not f.metadata.get("internal")]
+            _fail(f"{where}.{key}", f"unknown key; allowed: {keys}")
     values = {}
     for f in dataclasses.fields(cls):
         name = f"{where}.{f.name}" if where else f.name
@@ -387,8 +486,9 @@ def _read_toml(path: Path) -> dict:
 def resolve(path: str | Path | None = None, overrides=()) -> Config:
     """Defaults, then the TOML file ``path``, then ``overrides`` ``[(section, key, value)]``.
 
-    ``robot.urdf`` is made absolute here, relative to the config file (or to the working
-    directory for an override or no file), so that a run directory records which file it used.
+    ``robot.urdf`` is kept as written; it is relative to the config file (or to the working
+    directory for an override or no file), which goes into ``robot.urdf_dir``. A run directory
+    records the path as written and identifies the file by its SHA-256.
     """
     given: dict = {}
     base_dir = Path.cwd()
@@ -410,15 +510,15 @@ def resolve(path: str | Path | None = None, overrides=()) -> Config:
         if (section, key) == ("robot", "urdf"):
             urdf_in_file = False
     robot = given.get("robot")
+    if isinstance(robot, dict) and "urdf_dir" in robot:  # set below, never given
+        _fail("robot.urdf_dir", "unknown key (robot.urdf is relative to the config file)")
     if isinstance(robot, dict) and robot.get("urdf"):
         if robot.get("preset", "urdf") != "urdf":
             _fail("robot.preset", f"give robot.preset or robot.urdf, not both (urdf = "
                                   f"{robot['urdf']!r}, preset = {robot['preset']!r})")  # fmt: skip
         robot["preset"] = "urdf"
-        if isinstance(robot["urdf"], str):
-            urdf = Path(robot["urdf"])
-            robot["urdf"] = str(urdf if urdf.is_absolute() else (
-                base_dir if urdf_in_file else Path.cwd()) / urdf)  # fmt: skip
+        if isinstance(robot["urdf"], str):  # kept as written, found from urdf_dir
+            robot["urdf_dir"] = str(base_dir if urdf_in_file else Path.cwd())
     elif isinstance(robot, dict) and robot.get("preset") == "urdf":
         _fail("robot.urdf", "robot.preset = 'urdf' needs robot.urdf = \"path/to/robot.urdf\"")
     config = _build(Config, given, "")
@@ -434,6 +534,12 @@ def _check_relations(c: Config) -> None:
             keys = ["robot.motors." + k for k in missing]
             _fail(keys[0], f"a URDF robot needs its DC motors: give {keys} (a number or one per "
                   "joint)")  # fmt: skip
+    # a loss of all-zero weights has nothing to learn: refused here, before a run directory's
+    # config.toml is written (the design's own check, in commands.common, comes after it)
+    weights = [f.name for f in dataclasses.fields(ObjectiveConfig)
+               if f.metadata["help"].startswith("weight of")]  # fmt: skip
+    if not any(getattr(c.objective, w) > 0 for w in weights):
+        _fail("objective", f"at least one of {['objective.' + w for w in weights]} must be > 0")
     sw = c.sweep
     if sw.tau_max < sw.tau_min:
         _fail("sweep.tau_max", f"must be >= sweep.tau_min = {sw.tau_min}, got {sw.tau_max}")
@@ -465,4 +571,6 @@ def _drop_empty(d: dict) -> dict:
 
 def dumps(config: Config) -> str:
     """TOML text of a resolved configuration (``resolve`` of it gives ``config`` back)."""
-    return tomli_w.dumps(_drop_empty(config.to_dict()))
+    data = config.to_dict()
+    data["robot"].pop("urdf_dir", None)  # where the URDF was found is not a key
+    return tomli_w.dumps(_drop_empty(data))

@@ -97,7 +97,9 @@ def _paper(rc: RobotConfig) -> Robot:
 
 
 def _urdf(rc: RobotConfig) -> Robot:
-    path = Path(rc.urdf)
+    path = Path(rc.urdf_path)  # robot.urdf as written, from the config file's directory
+    if path.is_dir():
+        raise ConfigError(f"config key 'robot.urdf': {str(path)!r} is a directory, not a URDF file")
     if not path.is_file():
         raise ConfigError(f"config key 'robot.urdf': file {str(path)!r} does not exist")
     try:
@@ -106,8 +108,9 @@ def _urdf(rc: RobotConfig) -> Robot:
         )
     except ValueError as e:  # the message names the file and the joint or link
         raise ConfigError(f"config key 'robot.urdf': {e}") from None
-    except OSError as e:
-        raise ConfigError(f"config key 'robot.urdf': cannot read {str(path)!r}: {e}") from None
+    except OSError as e:  # still an OSError: a file that cannot be read (exit code 1)
+        raise type(e)(e.errno, f"config key 'robot.urdf': cannot read {str(path)!r}: "
+                      f"{e.strerror or e}") from None  # fmt: skip
     names, source = robot.joint_names, path.name
     rows = {}
     for k in MOTOR_KEYS:

@@ -80,6 +80,11 @@ def check_gain(name: str, value, n: int, strict: bool = False) -> Array:
     arr = jnp.asarray(value, dtype=jnp.result_type(float))
     if arr.ndim == 0:
         arr = jnp.full((n,), arr)
+    if arr.ndim > 1:  # e.g. a gain matrix: these controllers take one gain per joint
+        raise ValueError(
+            f"{name} must be a scalar or one gain per joint, shape ({n},); got shape "
+            f"{tuple(arr.shape)}"
+        )
     arr = check_vector(name, arr, n)
     check_finite(name, arr)
     check_positive(name, arr, strict=strict)
@@ -97,5 +102,8 @@ def saturate(u: Array, u_max: Array | None) -> Array:
 
 
 def gain_count(*gains) -> int:
-    """Number of joints implied by per-joint gains (scalars broadcast; 1 if all are scalars)."""
-    return max(int(np.size(g)) for g in gains)
+    """Number of joints implied by per-joint gains (scalars broadcast; 1 if all are scalars).
+
+    The length of the first axis, not the size: a (2, 2) gain on 2 joints is then reported as
+    "shape (2,); got shape (2, 2)" by :func:`check_gain`, not as "shape (4,)"."""
+    return max(int(np.shape(g)[0]) if np.ndim(g) else 1 for g in gains)

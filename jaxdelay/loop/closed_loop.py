@@ -11,16 +11,28 @@ a delay differential equation solved by :func:`jaxdelay.solve_dde`.
 
 from __future__ import annotations
 
+import math
+
 import equinox as eqx
 import jax
 import jax.numpy as jnp
+import numpy as np
 from jax import Array
 
 from jaxdelay.control.base import AbstractController
 from jaxdelay.model.plant import Plant, join_state, split_state
 from jaxdelay.reference.base import AbstractReference
 from jaxdelay.solver import solve_dde
+from jaxdelay.solver.memory import (
+    MAX_FIXED_STEPS,
+    adaptive_estimate,
+    check_memory,
+    fixed_step_estimate,
+    fixed_step_grid,
+    ring_size,
+)
 from jaxdelay.solver.solution import raise_if_failed
+from jaxdelay.validate import is_concrete
 
 #: a loop state component beyond this (SI units: rad, m, rad/s, m/s, A) counts as diverged. The
 #: paper's robot moves O(0.01-1) rad or m at O(1-100) rad/s with currents of O(1-10) A, so 1e8 is
@@ -154,7 +166,16 @@ def simulate(
     Returns:
         A :class:`Simulation`. Voltages are recomputed at the output times from the stored
         states: from the dense history (adaptive steps) or by linear interpolation of the grid
-        (fixed steps; exact when tau/dt is an integer).
+        (fixed steps; exact when tau/dt is an integer). After a failure (``result`` nonzero)
+        q, qd, z and u are NaN at every output time past it, as in :func:`jaxdelay.solve_dde`:
+        an adaptive ``saveat`` time beyond the last accepted step (``MAX_STEPS_REACHED``), or a
+        fixed-step time after the first diverged state; the references stay.
+
+    Raises:
+        ValueError: the inputs :func:`jaxdelay.solve_dde` refuses, and, before compiling, a
+            simulation whose memory estimate (the solver's arrays and the Simulation's, per
+            output time) exceeds the bound of :mod:`jaxdelay.solver.memory` (half the device's or
+            the physical memory, or ``JAXDELAY_MEMORY_LIMIT``).
     """
     loop = ClosedLoop(plant, controller, reference)
     n = plant.n
@@ -164,6 +185,7 @@ def simulate(
     if x0.shape != (2 * n,):
         raise ValueError(f"x0 must have shape ({2 * n},); got {x0.shape}")
     y0 = jnp.concatenate([x0, jnp.zeros(controller.state_size)])
+    _check_memory(loop, tau, t1, dt, max_delay, saveat, max_steps)
     if dt is None:
         sol = solve_dde(
             loop,
@@ -193,19 +215,56 @@ def simulate(
     return _post_process(loop, sol.ts, sol.xs, y0, sol, None)
 
 
+def _check_memory(loop: ClosedLoop, tau, t1, dt, max_delay, saveat, max_steps) -> None:
+    """Refuse a simulation whose arrays would not fit (see :mod:`jaxdelay.solver.memory`): the
+    solver's, and per saved time the delayed state, q, qd, q_ref, qd_ref and u of the
+    :class:`Simulation`. Inputs that :func:`jaxdelay.solve_dde` refuses are left to it, so that
+    its message names them."""
+    ny, nj = loop.size, loop.plant.n
+    per_point = ny + 5 * nj
+    if not isinstance(t1, int | float) or not 0.0 < t1 < math.inf:
+        return
+    if dt is None:
+        if saveat is not None and jnp.ndim(saveat) != 1:
+            return
+        if not isinstance(max_steps, int) or max_steps < 1:
+            return
+        saved = max_steps + 1 if saveat is None else jnp.shape(saveat)[0]
+        estimate = adaptive_estimate(ny, max_steps, saved, per_point=per_point)
+        what = f"simulate with max_steps = {max_steps} (state size {ny}, {saved} saved times)"
+    else:
+        delay = max_delay if max_delay is not None else tau if is_concrete(tau) else None
+        if not isinstance(dt, int | float) or not 0.0 < dt <= t1 or delay is None:
+            return
+        delay = float(np.asarray(delay))
+        n_steps, h = fixed_step_grid(0.0, t1, dt)
+        if n_steps > MAX_FIXED_STEPS or not 0.0 <= delay < math.inf:
+            return
+        estimate = fixed_step_estimate(ny, n_steps, ring_size(delay, t1, h), per_point=per_point)
+        what = (
+            f"simulate with t1 = {t1:g} and dt = {dt:g} ({n_steps} steps, state size {ny}, history "
+            f"over min(tau, t1) = {min(delay, t1):g} s)"
+        )
+    check_memory(estimate, what)
+
+
 @eqx.filter_jit
 def _post_process(loop, ts, ys, y0, sol, dense):
     n = loop.plant.n
     td = ts - sol.tau
+    # the loop starts at t = 0 (ts[0] is a saveat time, not necessarily 0)
     if dense is None:
         delayed = jax.vmap(
-            lambda col, past: jnp.where(td <= ts[0], past, jnp.interp(td, ts, col)),
+            lambda col, past: jnp.where(td <= 0.0, past, jnp.interp(td, ts, col)),
             in_axes=(1, 0),
             out_axes=1,
         )(ys, y0)
     else:
-        delayed = jnp.where((td <= ts[0])[:, None], y0, dense.evaluate(td))
+        delayed = jnp.where((td <= 0.0)[:, None], y0, dense.evaluate(td))
     u, _ = jax.vmap(loop.inputs)(ts, ys, delayed)
+    # where the solver left NaN (after a failure, or a time never reached) the voltage is NaN
+    # too: a PD's voltage reads only the delayed state, which would still look like data
+    u = jnp.where(jnp.any(jnp.isnan(ys), axis=1, keepdims=True), jnp.nan, u)
     refs = jax.vmap(loop.reference)(ts)
     q, qd = split_state(ys[:, : 2 * n])
     return Simulation(

@@ -54,7 +54,9 @@ class DCMotors(eqx.Module):
         J_M: rotor inertia [kg m^2], > 0.
         N_v: velocity reduction coefficient [-], > 0.
         C_M: torque constant C_n of eq. (5) [N m / A], > 0.
-        C_E: counter-EMF coefficient [V s / rad], >= 0.
+        C_E: counter-EMF coefficient [V s / rad], >= 0. C_E = 0 (no back-EMF) is a valid model
+            here (a22 = -F / (N_v N_m J_M), no division by C_E), but a configuration's
+            ``robot.motors.C_E`` must be > 0: the commands measure gains in units of N_v C_E.
         N_m: torque reduction coefficient [-], > 0.
         F: viscous friction coefficient [N m s / rad], >= 0 (Table 2 gives none; default 0).
     """

@@ -33,6 +33,7 @@ from __future__ import annotations
 
 import math
 import os
+import re
 import xml.etree.ElementTree as ET
 from dataclasses import dataclass
 from pathlib import Path
@@ -43,6 +44,19 @@ from jaxdelay.model.chain import OpenChain
 
 _MOVING = {"revolute": "R", "continuous": "R", "prismatic": "P"}
 _KNOWN = set(_MOVING) | {"fixed", "floating", "planar"}
+
+# Plausibility bounds of an <inertial>, far beyond any robot but tight enough that the dynamics
+# stay in float64: an inertia of 1e300 made forward_dynamics return NaN, a mass of 1e-300 gave
+# accelerations of 1e302. A mass of 0 stays allowed (a frame-only link, merged into its body).
+#: smallest nonzero link mass [kg] (a 1 ug speck), and the largest [kg]
+MASS_MIN, MASS_MAX = 1e-9, 1e6
+#: largest |entry| of an inertia tensor [kg m^2] (1000 t at a 1 m radius of gyration)
+INERTIA_MAX = 1e6
+#: largest |coordinate| of an <origin xyz> [m]
+LENGTH_MAX = 1e4
+#: relative slack of the triangle inequality: a flat plate (I1 + I2 = I3 exactly) written with 3
+#: or 4 significant digits can miss it by ~1e-4; the implausible tensors miss it by far more
+_TRIANGLE_RTOL = 1e-3
 
 
 @dataclass(frozen=True, eq=False)
@@ -134,7 +148,14 @@ def load_urdf(
         ValueError: naming the file and the joint or link, for a tree that branches (when
             ``tip`` is not given), a ``floating``/``planar`` joint or a mimic joint on the chain,
             a moving link without mass (no ``<inertial>``), a ``base``/``tip`` that is not a link
-            or a ``tip`` not below ``base``, and malformed XML.
+            or a ``tip`` not below ``base``, malformed XML and a file that is not UTF-8 (nor in
+            the encoding its XML declaration names). An ``<inertial>`` must be physically
+            plausible: a mass of 0 or in [:data:`MASS_MIN`, :data:`MASS_MAX`] kg, inertia entries
+            finite and at most :data:`INERTIA_MAX`, the tensor positive semi-definite and its
+            principal moments obeying the triangle inequality I1 + I2 >= I3 (a zero tensor, a
+            point mass, passes). A moving joint's ``<limit>`` needs ``lower <= upper`` and
+            ``velocity``, ``effort`` >= 0; an ``<origin xyz>`` at most :data:`LENGTH_MAX` m.
+        FileNotFoundError, IsADirectoryError: a path that is not a file.
     """
     text, source = _read(urdf)
     links, joints = _parse(text, source)
@@ -273,9 +294,25 @@ def _read(urdf) -> tuple[str, str]:
     if not isinstance(urdf, str | os.PathLike):
         raise ValueError(f"urdf must be a path or the URDF text; got {type(urdf).__name__}")
     path = Path(urdf)
+    if path.is_dir():
+        raise IsADirectoryError(f"URDF file {str(path)!r} is a directory, not a file")
     if not path.is_file():
         raise FileNotFoundError(f"URDF file {str(path)!r} does not exist")
-    return path.read_text(), str(path)
+    data = path.read_bytes()
+    # XML is UTF-8 unless its declaration names another encoding, which the parser then applies
+    declared = re.match(rb"\s*<\?xml[^>]*encoding\s*=\s*[\"']([A-Za-z0-9._-]+)", data)
+    codec = "utf-8-sig" if declared is None else declared.group(1).decode("ascii")
+    try:
+        return data.decode(codec), str(path)
+    except UnicodeDecodeError as e:
+        raise ValueError(
+            f"{path}: not {codec.removesuffix('-sig').upper()} text (byte {e.start}: {e.reason}); "
+            "a URDF without an encoding declaration must be UTF-8"
+        ) from None
+    except LookupError:
+        raise ValueError(
+            f"{path}: its XML declaration names the unknown encoding {codec!r}"
+        ) from None
 
 
 def _parse(text: str, source: str) -> tuple[dict[str, _Inertial | None], list[_Joint]]:
@@ -328,6 +365,15 @@ def _parse(text: str, source: str) -> tuple[dict[str, _Inertial | None], list[_J
         )
         if jtype == "continuous" or limit is None:
             lower, upper = -math.inf, math.inf
+        elif jtype in _MOVING and not lower <= upper:  # no position is allowed: refused here,
+            # not later blamed on the configuration that cannot satisfy it
+            raise ValueError(
+                f"{where} <limit>: lower={lower} is above upper={upper}; a joint's range must "
+                "have lower <= upper"
+            )
+        for key, value in (("velocity", velocity), ("effort", effort)):
+            if not value >= 0:
+                raise ValueError(f"{where} <limit>: {key}={value} must be >= 0")
         mimic = el.find("mimic")
         joints.append(
             _Joint(
@@ -353,12 +399,19 @@ def _inertial(el, where: str) -> _Inertial | None:
     if mass_el is None or inertia_el is None:
         raise ValueError(f"{where}: <inertial> needs both <mass> and <inertia>")
     mass = _float(mass_el, "value", None, f"{where} <mass>")
-    if not mass >= 0:
-        raise ValueError(f"{where}: <mass value> must be >= 0 [kg]; got {mass}")
+    if not (mass == 0 or MASS_MIN <= mass <= MASS_MAX):
+        raise ValueError(
+            f"{where}: <mass value> must be 0 or in [{MASS_MIN:g}, {MASS_MAX:g}] kg; got {mass}"
+        )
     i = {
         k: _float(inertia_el, k, None, f"{where} <inertia>")
         for k in ("ixx", "ixy", "ixz", "iyy", "iyz", "izz")
     }
+    for k, v in i.items():
+        if not abs(v) <= INERTIA_MAX:  # also inf
+            raise ValueError(
+                f"{where}: <inertia {k}> must be finite, |{k}| <= {INERTIA_MAX:g} kg m^2; got {v}"
+            )
     inertia = np.array(
         [
             [i["ixx"], i["ixy"], i["ixz"]],
@@ -371,6 +424,14 @@ def _inertial(el, where: str) -> _Inertial | None:
         raise ValueError(
             f"{where}: <inertia> must be positive semi-definite; its eigenvalues are {eig.tolist()}"
         )
+    # a rigid body's principal moments obey I1 + I2 >= I3 (each is a sum of two of the three
+    # second moments of its mass, all >= 0); (0.001, 0.001, 1) has no mass distribution. With
+    # eig sorted only the largest can break it; a zero tensor (a point mass) satisfies it.
+    if eig[0] + eig[1] < eig[2] * (1 - _TRIANGLE_RTOL):
+        raise ValueError(
+            f"{where}: <inertia> breaks the triangle inequality of a rigid body's principal "
+            f"moments (I1 + I2 >= I3): its principal moments are {eig.tolist()} kg m^2"
+        )
     origin = _origin(el.find("origin"), f"{where} <inertial><origin>")
     return _Inertial(mass, origin[:3, 3], origin[:3, :3], inertia)
 
@@ -378,7 +439,12 @@ def _inertial(el, where: str) -> _Inertial | None:
 def _origin(el, where: str) -> np.ndarray:
     transform = np.eye(4)
     transform[:3, :3] = rpy_matrix(_floats(el, "rpy", (0.0, 0.0, 0.0), where))
-    transform[:3, 3] = _floats(el, "xyz", (0.0, 0.0, 0.0), where)
+    xyz = _floats(el, "xyz", (0.0, 0.0, 0.0), where)
+    if np.max(np.abs(xyz)) > LENGTH_MAX:  # lengths squared enter the inertias: keep them sane
+        raise ValueError(
+            f"{where}: xyz={xyz.tolist()} is beyond {LENGTH_MAX:g} m from the parent frame"
+        )
+    transform[:3, 3] = xyz
     return transform
 
 

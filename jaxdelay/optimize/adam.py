@@ -13,16 +13,25 @@ from other gains) reuses the compiled step; a plain Python closure as the loss c
 Checkpoints (``checkpoint`` path) hold everything the loop carries: the parameters, the optimiser
 state, the best parameters and loss, the step count, the loss history, the early-stopping counter,
 the NaN-guard count, the wall time so far and, once the loop has ended, why it ended. They are
-written atomically every ``checkpoint_every`` steps and at the end. A run given an existing
-checkpoint resumes from it and takes exactly the steps the uninterrupted run would have taken (the
-same parameters, losses and stopping step, bit for bit); a checkpoint of a run that converged
-or gave up on non-finite losses is returned as it is, without further steps (one that ran out of
-steps goes on when given a larger ``max_steps``).
+written atomically every ``checkpoint_every`` steps and at the end, with a SHA-256 over the
+header's counters and the arrays, checked on load: a checkpoint that is truncated, altered (one
+flipped bit in an array once went unnoticed and changed 19 metrics of a run) or written by an
+older jaxdelay (no SHA-256) raises :class:`~jaxdelay.io.DamagedFileError` naming the file, an
+``OSError`` (exit code 1 on the command line) that is also a ``ValueError``. It is refused
+rather than restarted from the first step, since it may hold hours of work that the user may
+rather recover (an older copy, a backup) than lose; deleting it starts afresh.
+
+A run given an existing checkpoint resumes from it and takes exactly the steps the uninterrupted
+run would have taken (the same parameters, losses and stopping step, bit for bit); a checkpoint
+of a run that converged or gave up on non-finite losses is returned as it is, without further
+steps (one that ran out of steps goes on when given a larger ``max_steps``).
 """
 
 from __future__ import annotations
 
 import functools
+import hashlib
+import io
 import json
 import os
 import sys
@@ -38,7 +47,7 @@ import numpy as np
 import optax
 from jax import Array
 
-from jaxdelay.io import atomic_open
+from jaxdelay.io import DamagedFileError, atomic_open
 from jaxdelay.validate import check_int, check_static_float
 
 
@@ -252,8 +261,9 @@ class _LoopState(NamedTuple):
 
 def checkpoint_info(path: str | os.PathLike) -> dict:
     """The JSON header of a checkpoint written by :func:`minimize`: ``step``, ``losses``,
-    ``best_loss``, ``skipped``, ``since_best`` (early-stopping counter), ``seconds`` and
-    ``stopped`` (``None`` while the run is not finished)."""
+    ``best_loss``, ``skipped``, ``since_best`` (early-stopping counter), ``seconds``,
+    ``stopped`` (``None`` while the run is not finished) and ``sha256`` (checked on load, not
+    here)."""
     with open(path, "rb") as f:
         return _read_header(f, path)
 
@@ -265,37 +275,60 @@ def _read_header(f, path) -> dict:
         if len(raw) < 8 or size > 1 << 31:
             raise ValueError("no header")
         meta = json.loads(f.read(size))
-        missing = [k for k in _LoopState._fields if k not in meta]
+        if not isinstance(meta, dict):
+            raise ValueError("the header is not a table")
+        missing = [k for k in (*_LoopState._fields, "sha256") if k not in meta]
         if missing:
             raise ValueError(f"the header lacks {missing}: written by an older jaxdelay?")
     except (ValueError, UnicodeDecodeError) as e:
-        raise ValueError(
+        raise DamagedFileError(
             f"checkpoint {str(path)!r} is truncated or not a jaxdelay checkpoint ({e}); "
             "delete it to start the optimisation afresh"
         ) from e
     return meta
 
 
+def _digest(meta: dict, arrays: bytes) -> str:
+    """SHA-256 of a checkpoint: its counters (the header but the hash, as sorted JSON, which
+    round-trips exactly) and its serialised arrays."""
+    counters = {k: v for k, v in meta.items() if k != "sha256"}
+    return hashlib.sha256(json.dumps(counters, sort_keys=True).encode() + arrays).hexdigest()
+
+
 def _save(path, log_params, opt_state, best, state: _LoopState):
     meta = state._replace(
         losses=[float(v) for v in state.losses], best_loss=float(state.best_loss)
     )._asdict()
+    buf = io.BytesIO()
+    eqx.tree_serialise_leaves(buf, (log_params, opt_state, best))
+    arrays = buf.getvalue()
+    meta["sha256"] = _digest(meta, arrays)
     with atomic_open(path, "wb") as f:
         header = json.dumps(meta).encode()
         f.write(len(header).to_bytes(8, "little") + header)
-        eqx.tree_serialise_leaves(f, (log_params, opt_state, best))
+        f.write(arrays)
 
 
 def _load(path, log_params, opt_state):
     with open(path, "rb") as f:
         meta = _read_header(f, path)
-        try:
-            lp, state, best = eqx.tree_deserialise_leaves(f, (log_params, opt_state, log_params))
-        except Exception as e:  # another problem (other shapes / optimiser), or truncated
-            raise ValueError(
-                f"checkpoint {str(path)!r} is truncated or does not match these "
-                f"params/optimiser ({type(e).__name__}: {e}); delete it to start afresh"
-            ) from e
+        arrays = f.read()
+    actual = _digest(meta, arrays)
+    if actual != meta["sha256"]:
+        raise DamagedFileError(
+            f"checkpoint {str(path)!r} is truncated or damaged (sha256 mismatch: "
+            f"{str(meta['sha256'])[:12]}.. recorded, {actual[:12]}.. read); delete it to start "
+            "the optimisation afresh"
+        )
+    try:
+        lp, state, best = eqx.tree_deserialise_leaves(
+            io.BytesIO(arrays), (log_params, opt_state, log_params)
+        )
+    except Exception as e:  # intact, but of other shapes or another optimiser
+        raise ValueError(
+            f"checkpoint {str(path)!r} does not match these params/optimiser "
+            f"({type(e).__name__}: {e}); delete it to start afresh"
+        ) from e
     return lp, state, best, meta
 
 

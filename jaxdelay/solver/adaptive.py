@@ -248,12 +248,16 @@ def adaptive_solve(
         # finite-time blow-up (or an error test that cannot be met); reported as diverged
         collapsed = ~accept & (h_next <= 1e-14 * jnp.maximum(jnp.abs(t), 1.0))
         diverged = collapsed | (accept & (t_end <= t))
+        # every accepted state is checked; the loop stops at the first failure, and the saved
+        # times past it are NaN (solve_dde), not the last step's cubic extrapolated
         beyond = accept & (jnp.max(jnp.abs(step.x_new)) > divergence_bound)
         result = result | jnp.where(diverged, RESULTS.DIVERGED, 0)
         result = result | jnp.where(beyond, RESULTS.BOUND_EXCEEDED, 0)
-        diverged = diverged | beyond
+        # the time of the first state beyond the bound is the accepted step's end (as on the
+        # fixed-step grid); a collapse happens at t, where the step could not advance
+        t_failed = jnp.where(beyond & ~diverged, t_end, t)
         divergence_time = jnp.where(
-            diverged & jnp.isinf(state.divergence_time), t, state.divergence_time
+            (diverged | beyond) & jnp.isinf(state.divergence_time), t_failed, state.divergence_time
         )
         return _State(
             t=jnp.where(accept, t_end, t),

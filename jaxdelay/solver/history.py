@@ -10,8 +10,10 @@ which is O(h^4) accurate where the solution is C^4 on the segment, and which is 
 smooth function of the query time ``s = t - tau``; hence d(solution)/d(tau) is nonzero
 and correct (a delay rounded to the step grid would have zero gradient).
 
-Only the last ``M = ceil(max_delay / h) + 3`` grid points are kept (slot ``j mod M``);
-the newest point is held outside the buffer (see :class:`RingHistory`).
+Only the last ``M = ceil(min(max_delay, t1 - t0) / h) + 3`` grid points are kept (slot
+``j mod M``); the newest point is held outside the buffer (see :class:`RingHistory`). A delay
+longer than the span ``t1 - t0`` reads only the past (every ``t - tau`` is before ``t0``), so the
+buffer never holds more than the span.
 Method-of-steps chunking was not chosen because it needs a static *lower* bound on the
 delay (chunk length <= tau), while here tau is traced and may be smaller than dt.
 

@@ -20,6 +20,7 @@ __all__ = [
     "SolverFailedError",
     "diverged",
     "divergence_flags",
+    "nan_after_divergence",
     "raise_if_failed",
 ]
 
@@ -38,6 +39,21 @@ class RESULTS(enum.IntFlag):
       :attr:`Solution.divergence_time` is the first grid time of either kind of divergence.
     - ``MAX_STEPS_REACHED = 16`` (adaptive steps): ``max_steps`` step attempts did not reach
       ``t1``; the solution is valid up to the last accepted step.
+
+    **After a failure the outputs are NaN**, so that no number past it can be read as data:
+
+    - adaptive steps stop at the first divergence (the step beyond ``divergence_bound`` is kept,
+      a non-finite one is not) or at ``max_steps``; every ``saveat`` time past the last accepted
+      step is NaN (without ``saveat`` the output holds only accepted steps, padded by repeating
+      the final state at its time, ``ts[-1]``);
+    - fixed steps integrate the whole grid, and every state after the first diverged one (at
+      :attr:`Solution.divergence_time`, kept) is NaN: the arithmetic after a blow-up is not a
+      solution (and overflows to inf and NaN anyway, a little later);
+    - ``DELAY_OUT_OF_RANGE`` alone fills nothing: the trajectory is the clipped delay's.
+
+    Both paths flag a saved state beyond the bound as the accepted steps are flagged, and
+    :attr:`Solution.divergence_time` is the earliest such time. (A loss on a trajectory that
+    diverged inside its horizon is therefore NaN, not a huge finite number.)
 
     Flags combine with bitwise or (``3`` = both of the first two; ``RESULTS(3)`` names them),
     which is why this is an :class:`enum.IntFlag` and not an ``eqx.Enumeration``: an
@@ -82,6 +98,23 @@ def divergence_flags(xs, bound) -> jax.Array:
     return jnp.where(jnp.all(finite), 0, RESULTS.DIVERGED) | jnp.where(
         jnp.any(beyond), RESULTS.BOUND_EXCEEDED, 0
     )
+
+
+def nan_after_divergence(ts, xs, bound, valid=None) -> tuple[jax.Array, jax.Array]:
+    """``(xs, t_div)``: the saved states ``xs`` ``(K, n)`` at times ``ts`` ``(K,)`` (any order)
+    with every state saved after the first diverged one (non-finite or beyond ``bound``) set to
+    NaN, and that first time (``inf`` if none).
+
+    The diverged state itself is kept, so the blow-up shows; what comes after it is the
+    arithmetic of a failed run, not a solution, and NaN cannot be read as data. ``valid``
+    ``(K,)``: the rows that count (an adaptive solve's reached times); the others are left as
+    they are.
+    """
+    bad = diverged(xs, bound)
+    if valid is not None:
+        bad = bad & valid
+    t_div = jnp.min(jnp.where(bad, ts, jnp.inf))
+    return jnp.where((ts > t_div)[:, None], jnp.nan, xs), t_div
 
 
 def _count_at_or_below(sorted_values: jax.Array, s) -> jax.Array:
@@ -166,7 +199,8 @@ class DenseSolution(eqx.Module):
         """x(t) for times ``t`` of any shape inside the solved interval -> ``t.shape + (n,)``.
 
         Order-3 accurate between steps and exact (the step values) on them; differentiable in
-        ``t`` and in everything the solve depends on.
+        ``t`` and in everything the solve depends on. Past the last accepted step the cubic is
+        extrapolated: :func:`~jaxdelay.solve_dde` sets its ``saveat`` outputs there to NaN.
         """
         t = jnp.asarray(t, self.x0.dtype)
         flat = t.reshape(-1)
@@ -224,7 +258,9 @@ class Solution(eqx.Module):
             grid ``t0 + k h``, ``k = 0..N``. Adaptive steps: the ``saveat`` times, or (without
             ``saveat``) ``t0`` and the end of every accepted step, padded to ``max_steps + 1``
             by repeating the final point (so ``ts[-1]``, ``xs[-1]`` are always the last state).
-        xs: states at ``ts``, shape ``(K, n)``; ``xs[0]`` is ``history(t0)``.
+        xs: states at ``ts``, shape ``(K, n)``; ``xs[0]`` is ``history(t0)``. NaN after a
+            failure: past the last accepted step, or after the first diverged state (see
+            :class:`RESULTS`).
         result: int32 bit flags, see :class:`RESULTS` (``0`` = success).
         divergence_time: first time at which a state was non-finite or beyond
             ``divergence_bound`` (or the adaptive step size collapsed); ``inf`` if never

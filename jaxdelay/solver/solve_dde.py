@@ -26,9 +26,17 @@ from jaxdelay.validate import (
 
 from .adaptive import adaptive_solve
 from .history import ConstantHistory, RingHistory
+from .memory import (
+    MAX_FIXED_STEPS,
+    adaptive_estimate,
+    check_memory,
+    fixed_step_estimate,
+    fixed_step_grid,
+    ring_size,
+)
 from .rk4 import RK4
 from .ros2 import ROS2
-from .solution import RESULTS, Solution, diverged, divergence_flags
+from .solution import RESULTS, Solution, divergence_flags, nan_after_divergence
 from .stepper import AbstractStepper
 
 __all__ = ["METHODS", "solve_dde", "stepper_for"]
@@ -102,7 +110,7 @@ def _solve(
     # 13.5 us/step for the same RK4 scan with no delay (x_delayed = x): ratio 5.6, the
     # cost of the 4 batched gathers and Hermite evaluations per stage, no buffer copy.
     def step(carry, k):
-        x, (xb, fb), (x_prev, f_prev), t_div = carry
+        x, (xb, fb), (x_prev, f_prev) = carry
         xb, fb = RingHistory.push(xb, fb, k - 1, x_prev, f_prev)
         hist = RingHistory(
             xb=xb,
@@ -117,12 +125,9 @@ def _solve(
         )
         x_new, f_k = stepper.step(vector_field, args, k, t0, h, r, x, hist)
         active = k < n_steps
-        # padded steps past t1 (k >= n_steps) keep the state: no spurious divergence
+        # padded steps past t1 (k >= n_steps) keep the state (they are dropped below)
         x_new = jnp.where(active, x_new, x)
-        finite = ~diverged(x_new, divergence_bound)  # non-finite, or beyond the bound
-        t_new = t0 + (k + 1).astype(dtype) * h
-        t_div = jnp.where(jnp.isinf(t_div) & ~finite & active, t_new, t_div)
-        return (x_new, (xb, fb), (x, f_k), t_div), x_new
+        return (x_new, (xb, fb), (x, f_k)), x_new
 
     # Outer scan over segments of `segment` steps, its body checkpointed: reverse mode
     # stores one carry (state + ring buffer) per segment and recomputes one segment at a
@@ -132,14 +137,15 @@ def _solve(
         ks = seg * segment + jnp.arange(segment, dtype=jnp.int32)
         return jax.lax.scan(step, carry, ks)
 
-    t_div0 = jnp.where(jnp.all(jnp.isfinite(x0)), jnp.inf, t0).astype(dtype)
-    (_, _, _, t_div), xs = jax.lax.scan(
-        run_segment, (x0, (xb0, xb0), (x_m1, f_m1), t_div0), jnp.arange(n_seg, dtype=jnp.int32)
+    _, xs = jax.lax.scan(
+        run_segment, (x0, (xb0, xb0), (x_m1, f_m1)), jnp.arange(n_seg, dtype=jnp.int32)
     )
     xs = jnp.concatenate([x0[None], xs.reshape(n_seg * segment, n)[:n_steps]], axis=0)
     ts = t0 + h * jnp.arange(n_steps + 1, dtype=dtype)
+    # the divergence is found once on the trajectory, not in every step of the scan
     result = divergence_flags(xs, divergence_bound)
     result = result | jnp.where(tau_ok, 0, RESULTS.DELAY_OUT_OF_RANGE)
+    xs, t_div = nan_after_divergence(ts, xs, divergence_bound)
     return Solution(
         ts=ts,
         xs=xs,
@@ -198,18 +204,33 @@ def _solve_adaptive(
         ts = jnp.concatenate(
             [jnp.asarray([t0], dtype), jnp.where(done, dense.t_start + dense.h, out.t_final)]
         )
+        # x(t0) is out.x_final while the record is empty (no step accepted)
+        first = jnp.where(dense.num_steps > 0, dense.x0[0], out.x_final)
         xs = jnp.concatenate(
-            [dense.x0[:1], jnp.where(done[:, None], dense.x1, out.x_final[None, :])]
+            [first[None], jnp.where(done[:, None], dense.x1, out.x_final[None, :])]
         )
+        reached = jnp.ones(ts.shape, bool)  # every row is t0 or an accepted step's end
     else:
         ts = saveat
-        xs = dense.evaluate(saveat)
-    result = out.result | jnp.where(tau_ok, 0, RESULTS.DELAY_OUT_OF_RANGE)
+        # an empty record (no step accepted) has no dense output: x(t0) is out.x_final
+        xs = jnp.where(dense.num_steps > 0, dense.evaluate(saveat), out.x_final[None, :])
+        # a saved time past the last accepted step was never reached: the dense output there
+        # is an extrapolated cubic (finite numbers that read as data), so it becomes NaN
+        reached = ts <= out.t_final
+    # the saved states are checked as the accepted steps were: x(t0), or a dense output between
+    # two steps, beyond the bound is a divergence too, and the earlier of the two times counts
+    result = out.result | divergence_flags(jnp.where(reached[:, None], xs, 0.0), divergence_bound)
+    xs_kept, t_saved = nan_after_divergence(ts, xs, divergence_bound, valid=reached)
+    if saveat is not None:
+        # (without saveat nothing follows a failure: the loop stopped at it, and the padding
+        # repeats the final state at the final time)
+        xs = jnp.where(reached[:, None], xs_kept, jnp.nan)
+    result = result | jnp.where(tau_ok, 0, RESULTS.DELAY_OUT_OF_RANGE)
     return Solution(
         ts=ts,
         xs=xs,
         result=result.astype(jnp.int32),
-        divergence_time=out.divergence_time,
+        divergence_time=jnp.minimum(out.divergence_time, t_saved),
         tau=tau_c,
         num_steps=dense.num_steps,
         num_rejected=out.num_rejected,
@@ -428,8 +449,9 @@ def solve_dde(
         dt0: adaptive steps: first step size; default from Hairer & Wanner's heuristic.
         t0: initial time (static Python float).
         max_delay: static Python float ``>= tau``; fixes the history buffer size
-            ``ceil(max_delay / h) + 3``. Defaults to ``tau`` when ``tau`` is concrete; it
-            is required when ``tau`` is traced. A traced ``tau`` outside
+            ``ceil(min(max_delay, t1 - t0) / h) + 3`` (a delay beyond the span reads only
+            ``history``, so the span is all the buffer needs). Defaults to ``tau`` when ``tau``
+            is concrete; it is required when ``tau`` is traced. A traced ``tau`` outside
             ``[0, max_delay]`` is clipped and flagged in ``Solution.result``.
         checkpoint_every: steps per checkpointed segment (static int); default
             ``ceil(sqrt(N M))``, M the buffer length. Reverse-mode memory is about
@@ -442,7 +464,15 @@ def solve_dde(
     Returns:
         :class:`Solution` with ``ts`` ``(N+1,)``, ``xs`` ``(N+1, n)``, ``result`` and
         ``divergence_time``. Failures inside ``jit`` are never raised: inspect
-        ``sol.result`` or call ``sol.raise_if_failed()`` on the host.
+        ``sol.result`` or call ``sol.raise_if_failed()`` on the host. After a failure every
+        output past it is NaN (see :class:`RESULTS`): an adaptive ``saveat`` time beyond the
+        last accepted step, and a fixed-step state after the first diverged one.
+
+    Memory: checked on the host before compiling (:mod:`jaxdelay.solver.memory`): the history
+    (fixed steps ``2 M n`` words, adaptive ``max_steps (4 n + 2)``) and the outputs must fit in
+    half the device's or the physical memory, or in ``JAXDELAY_MEMORY_LIMIT`` (bytes, or with a
+    suffix ``K``, ``M``, ``G``, ``T``; ``inf``: no check). Under ``vmap`` the check sees one
+    member; a caller that batches (the command line does) checks the batch.
 
     Delays shorter than the step: the delayed point then lies in the current step, and
     is taken from the extrapolated Hermite interpolant of the last stored step, blended
@@ -455,6 +485,9 @@ def solve_dde(
             ``t1 <= t0``, non-finite or wrongly shaped history, a vector field whose output
             shape differs from the state's, an unknown ``method``, ``tau > max_delay``, or
             a traced ``tau`` without ``max_delay``. Values are checked only when concrete.
+            Also a ``dt`` that gives more than :data:`~jaxdelay.solver.memory.MAX_FIXED_STEPS`
+            (2**30) steps, and a solve whose memory estimate exceeds the bound (one line naming
+            the parameters, the estimate and the bound).
     """
     t0, t1, dt, max_delay, n, dtype = _check_inputs(
         vector_field, history, tau, t1, dt, args, method, t0, max_delay
@@ -462,6 +495,11 @@ def solve_dde(
     past = history if callable(history) else ConstantHistory(jnp.asarray(history, dtype))
     if dt is None:
         rtol, atol = _check_adaptive_options(rtol, atol, saveat, jump_times, max_steps, dt0, t0, t1)
+        n_saved = max_steps + 1 if saveat is None else jnp.shape(saveat)[0]
+        check_memory(
+            adaptive_estimate(n, max_steps, n_saved),
+            f"solve_dde with max_steps = {max_steps} (state size {n}, {n_saved} saved times)",
+        )
         return _solve_adaptive(
             vector_field,
             past,
@@ -482,9 +520,20 @@ def solve_dde(
         raise ValueError("rtol, atol and saveat are for adaptive steps: leave dt=None to use them.")
     if checkpoint_every is not None:
         check_int("checkpoint_every", checkpoint_every, 1)
-    n_steps = max(1, math.ceil((t1 - t0) / dt - 1e-9))
-    h = (t1 - t0) / n_steps
-    buffer_size = math.ceil(max_delay / h - 1e-9) + 3
+    n_steps, h = fixed_step_grid(t0, t1, dt)
+    if n_steps > MAX_FIXED_STEPS:
+        raise ValueError(
+            f"dt = {dt:g} gives ceil((t1 - t0) / dt) = {n_steps} steps over t1 - t0 = "
+            f"{t1 - t0:g}; at most {MAX_FIXED_STEPS} steps fit the solver's int32 step index: "
+            "raise dt or shorten the span"
+        )
+    # a delay beyond the span reads only the initial history: the buffer is capped at the span
+    buffer_size = ring_size(max_delay, t1 - t0, h)
+    check_memory(
+        fixed_step_estimate(n, n_steps, buffer_size),
+        f"solve_dde with t1 - t0 = {t1 - t0:g} and dt = {dt:g} ({n_steps} steps, state size {n}, "
+        f"history over min(max_delay, t1 - t0) = {min(max_delay, t1 - t0):g})",
+    )
     # reverse mode stores N / segment carries (each holding the M-point ring buffer) plus one
     # segment of per-step residuals: segment ~ sqrt(N M) balances the two
     segment = checkpoint_every or max(1, math.ceil(math.sqrt(n_steps * buffer_size)))

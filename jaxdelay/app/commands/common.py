@@ -30,9 +30,18 @@ from jaxdelay.design import (
     learn,
     parametrization_from_name,
 )
-from jaxdelay.design.sweep import delay_sweep
+from jaxdelay.design.sweep import bucket_size, delay_sweep
 from jaxdelay.document import Table
+from jaxdelay.io import DamagedFileError, read_npz
 from jaxdelay.paper.references import HORIZON, paper_reference
+from jaxdelay.solver.memory import (
+    MAX_FIXED_STEPS,
+    fixed_step_estimate,
+    fixed_step_grid,
+    memory_limit,
+    ring_size,
+)
+from jaxdelay.solver.memory import check_memory as check_solve_memory
 from jaxdelay.stability import M2, SupNorm, state_weight
 
 #: per-joint metrics of :meth:`PDDesign.metrics` ((n,) each) and loop-wide ones (scalars)
@@ -109,6 +118,82 @@ class Problem:
     def start_gains(self, formula: DelayedPD) -> DelayedPD:
         """The optimiser's start: eq. (19)'s Kp with Kv = td_init Kp (eq. 19's Kv is 0)."""
         return DelayedPD(formula.Kp, self.config.optimize.td_init * formula.Kp)
+
+
+def _simulations(config: Config, command: str) -> list[tuple]:
+    """The fixed-step simulations ``command`` runs, the largest batch of each:
+    ``(what, keys, t1, t1 key, dt, dt key, max_delay, batch, reverse mode)``."""
+    p, s, c = config.problem, config.sweep, config.compare
+    devices = len(jax.devices())
+
+    def per_device(size):  # the sweeps pad a batch to a power of two and split it over devices
+        return bucket_size(size, devices) // devices
+
+    train = ("problem.t1", p.t1, "problem.dt", p.dt)
+    if command == "optimize":
+        return [
+            ("training simulation", ["problem.tau"], *train, p.tau, 1, True),
+            ("evaluation", ["problem.tau"], "problem.t1", p.t1, "problem.eval_dt", p.eval_dt,
+             p.tau, 2, False),
+        ]  # fmt: skip
+    if command == "compare":
+        delay = max(p.tau, c.sweep_tau_max)
+        sims = [
+            ("training simulation", ["problem.tau", "compare.sweep_tau_max"], *train, delay, 1,
+             True),
+            ("delay sweep", ["compare.sweep_num", "compare.sweep_tau_max"], *train, delay,
+             per_device(c.sweep_num), False),
+        ]  # fmt: skip
+        for ref in c.references:
+            horizon = f"the {ref!r} horizon"
+            sims.append((f"evaluation on {ref!r}", ["compare.references", "problem.tau"], horizon,
+                         HORIZON[ref], "problem.eval_dt", p.eval_dt, p.tau, 2, False))  # fmt: skip
+        return sims
+    if command == "sweep":
+        sweep = ("sweep.t1", s.t1, "sweep.dt", s.dt, max(s.tau_max, p.tau))
+        sims = [("delay sweep", ["sweep.chunk", "sweep.tau_max"], *sweep,
+                 per_device(min(s.chunk, s.num)), False)]  # fmt: skip
+        if s.reoptimize:
+            sims.append(("re-optimisation", ["sweep.reoptimize", "sweep.tau_max"], *sweep,
+                         per_device(s.reoptimize), True))  # fmt: skip
+        return sims
+    return []
+
+
+def check_memory(problem: Problem, command: str) -> None:
+    """Refuse, before the run directory is made, a run whose step count overflows or whose largest
+    simulation would not fit in memory (:mod:`jaxdelay.solver.memory`: the bound and how to set
+    it), naming the config keys and the estimate. The library checks each solve too, but only
+    one at a time: the batches of a vmapped sweep are counted here."""
+    memory_limit()  # a malformed JAXDELAY_MEMORY_LIMIT is reported as itself
+    ny, nj = 2 * problem.robot.n, problem.robot.n  # the delayed PD adds no controller state
+    for what, keys, t1_key, t1, dt_key, dt, delay, batch, reverse in _simulations(
+        problem.config, command
+    ):
+        n_steps, h = fixed_step_grid(0.0, t1, dt)
+        if n_steps > MAX_FIXED_STEPS:
+            raise ConfigError(
+                f"config key {dt_key!r}: {dt:g} s gives {n_steps} steps over {t1_key} = {t1:g} s; "
+                f"at most {MAX_FIXED_STEPS} steps fit the solver's int32 step index"
+            )
+        # words per saved time beyond the solver's, checked against XLA's memory analysis of
+        # the paper robot's programs at 1e6 and 4e6 steps: an evaluation keeps the Simulation
+        # and the metrics' per-joint series (69 words per time in all, estimate 71); training
+        # fuses them away (33 words per step, estimate 42 with the reverse-mode checkpoints)
+        per_point = 0 if reverse else ny + 8 * nj
+        m = ring_size(delay, t1, h)
+        estimate = fixed_step_estimate(
+            ny, n_steps, m, batch=batch, reverse=reverse, per_point=per_point
+        )
+        names = ", ".join(repr(k) for k in dict.fromkeys([t1_key, dt_key, *keys]) if "." in k)
+        mode = ", reverse mode" if reverse else ""
+        try:
+            check_solve_memory(
+                estimate,
+                f"the {what} ({n_steps} steps of {h:g} s over {t1:g} s, state size {ny}{mode})",
+            )
+        except ValueError as e:
+            raise ConfigError(f"config keys {names}: {e}") from None
 
 
 def learn_stage(run: RunDir, problem: Problem, design: DesignProblem, formula: DelayedPD) -> dict:
@@ -247,8 +332,12 @@ def learned_from(path: str, n: int) -> DelayedPD:
         raise ConfigError(
             f"sweep.learned: {path!r} is not a finished `jaxdelay optimize` run directory (no {f})"
         )
-    with np.load(f) as d:
-        gains = gains_of(d)
+    try:  # an older jaxdelay's file has no SHA-256: its zip CRCs are all that can be checked
+        gains = gains_of(read_npz(f, require_checksum=False))
+    except DamagedFileError as e:
+        raise DamagedFileError(
+            f"sweep.learned: stage file {e}; rerun that optimize run (with --restart)"
+        ) from None
     if gains.Kp.shape != (n,):
         raise ConfigError(
             f"sweep.learned: the gains in {str(f)!r} are for {gains.Kp.shape[0]} joints; this "

@@ -16,6 +16,7 @@ from jaxdelay.app.commands.common import (
     LOOP_WIDE,
     PER_JOINT,
     Problem,
+    check_memory,
     chunked_sweep,
     evaluate,
     gains_of,
@@ -219,10 +220,12 @@ def render(c: Computed, summary: dict, run: RunDir) -> tuple[Report, dict]:
 
 
 @releasing
-def run(config: Config, out) -> dict:
-    """The command: claim ``out``, compute (resumable), summarise, render, write."""
+def run(config: Config, out, restart: bool = False, force: bool = False) -> dict:
+    """The command: claim ``out``, compute (resumable), summarise, render, write.
+    ``restart``, ``force``: see :class:`~jaxdelay.app.run_directory.RunDir`."""
     problem = Problem.of(config)
-    run_dir = RunDir(out, "compare", config)
+    check_memory(problem, "compare")  # before any work, and before the directory
+    run_dir = RunDir(out, "compare", config, restart=restart, force=force)
     computed = compute(problem, run_dir)
     summary = summarise(computed)
     report, arrays = render(computed, summary, run_dir)

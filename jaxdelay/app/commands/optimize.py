@@ -12,6 +12,7 @@ from jaxdelay.app.commands.common import (
     FORMULA,
     LEARNED,
     Problem,
+    check_memory,
     evaluate,
     gains_of,
     json_gains,
@@ -125,10 +126,12 @@ def render(c: Computed, summary: dict, run: RunDir) -> tuple[Report, dict]:
 
 
 @releasing
-def run(config: Config, out) -> dict:
-    """The command: claim ``out``, compute (resumable), summarise, render, write."""
+def run(config: Config, out, restart: bool = False, force: bool = False) -> dict:
+    """The command: claim ``out``, compute (resumable), summarise, render, write.
+    ``restart``, ``force``: see :class:`~jaxdelay.app.run_directory.RunDir`."""
     problem = Problem.of(config)  # the robot is checked before the directory is touched
-    run_dir = RunDir(out, "optimize", config)
+    check_memory(problem, "optimize")  # before any work, and before the directory
+    run_dir = RunDir(out, "optimize", config, restart=restart, force=force)
     computed = compute(problem, run_dir)
     summary = summarise(computed)
     report, arrays = render(computed, summary, run_dir)

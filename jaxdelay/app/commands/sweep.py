@@ -15,6 +15,7 @@ from jaxdelay.app.commands.common import (
     FORMULA,
     LEARNED,
     Problem,
+    check_memory,
     chunked_sweep,
     json_gains,
     learned_from,
@@ -191,13 +192,15 @@ def render(c: Computed, summary: dict, run: RunDir) -> tuple[Report, dict]:
 
 
 @releasing
-def run(config: Config, out) -> dict:
-    """The command: claim ``out``, compute (resumable), summarise, render, write."""
+def run(config: Config, out, restart: bool = False, force: bool = False) -> dict:
+    """The command: claim ``out``, compute (resumable), summarise, render, write.
+    ``restart``, ``force``: see :class:`~jaxdelay.app.run_directory.RunDir`."""
     problem = Problem.of(config)
+    check_memory(problem, "sweep")  # before any work, and before the directory
     gains = {FORMULA: problem.formula_gains()}
     if config.sweep.learned:
         gains[LEARNED] = learned_from(config.sweep.learned, problem.robot.n)
-    run_dir = RunDir(out, "sweep", config)
+    run_dir = RunDir(out, "sweep", config, restart=restart, force=force)
     computed = compute(problem, run_dir, gains)
     summary = summarise(computed)
     report, arrays = render(computed, summary, run_dir)
