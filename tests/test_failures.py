@@ -333,9 +333,16 @@ def test_readme_table_lists_these_cases():
     text = (Path(__file__).parent.parent / "README.md").read_text()
     section = text.split("### What happens when...", 1)[1].split("\n## ", 1)[0]
     rows = [r.split(" | ") for r in section.splitlines() if r.startswith("| ") and "---" not in r]
-    listed = {r[0].removeprefix("| ") for r in rows if r[-1].strip(" |") == "test_failures.py"}
-    assert len(rows) - 1 >= 40
-    assert {c[0] for c in RAISES + CLI} <= listed
+    listed = lambda f: {r[0].removeprefix("| ") for r in rows if r[-1].strip(" |") == f}  # noqa: E731
+    assert len(rows) - 1 >= 80
+    assert {c[0] for c in RAISES + CLI} <= listed("test_failures.py")
+    import test_probe_inputs
+    import test_probe_solver
+    import test_probe_state
+
+    for module in (test_probe_inputs, test_probe_solver, test_probe_state):
+        cases = [getattr(module, t, []) for t in ("RAISES", "CLI", "STAGES")]
+        assert {c[0] for table in cases for c in table} <= listed(module.__name__ + ".py")
 
 
 def test_racing_runs_on_one_directory_one_wins_the_others_are_told_it_is_in_use(tmp_path):
