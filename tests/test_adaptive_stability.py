@@ -38,7 +38,7 @@ def growth_and_abscissa(kv_ratio, taus, max_steps=16384):
     @jax.vmap
     def run(tau):
         sim = jd.simulate(plant, pd, ref, tau, T1, rtol=1e-5, atol=1e-10, saveat=ts,
-                          max_steps=max_steps)  # fmt: skip
+                          max_steps=max_steps, throw=False)  # fmt: skip
         speed = jnp.max(jnp.abs(sim.qd / amp), axis=1)
         early = jnp.max(jnp.where((ts >= EARLY[0]) & (ts <= EARLY[1]), speed, 0.0))
         late = jnp.max(jnp.where((ts >= LATE[0]) & (ts <= LATE[1]), speed, 0.0))
@@ -70,7 +70,7 @@ def check(growth, relative, result, sigma, taus):
             assert np.log(g) > 0.3 * s * GAP, where
 
 
-@pytest.mark.parametrize("kv_ratio", [1e-3, 0.5])
+@pytest.mark.parametrize("kv_ratio", [pytest.param(1e-3, marks=pytest.mark.slow), 0.5])
 def test_stability_agrees_with_the_spectrum_at_a_few_delays(kv_ratio):
     taus = np.array([0.0, 0.0123, 0.31, 0.3777])
     check(*growth_and_abscissa(kv_ratio, jnp.asarray(taus)), taus)

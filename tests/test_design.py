@@ -80,9 +80,11 @@ def _fd(f, gains, key, h=1e-5):
     "weights",
     [
         {"tracking": 1.0, "effort": 0.3},
-        {"voltage": 1.0},
-        {"abscissa": 1.0},
-        {"theorem1": 1.0},
+        # the other terms in the slow run (20-26 s each); the default run keeps the abscissa
+        # hinge's gradient against finite differences in test_design_problem (the PID design)
+        pytest.param({"voltage": 1.0}, marks=pytest.mark.slow),
+        pytest.param({"abscissa": 1.0}, marks=pytest.mark.slow),
+        pytest.param({"theorem1": 1.0}, marks=pytest.mark.slow),
     ],
 )
 def test_each_loss_term_gradient_matches_finite_differences(slide, weights):

@@ -61,6 +61,7 @@ def _terms():
     }
 
 
+@pytest.mark.slow  # 27 s; the dict-based layer it checks against is deprecated (issue 21)
 def test_typed_terms_give_the_numbers_of_the_dict_based_design(slide):
     pd = DelayedPD([2.0], [0.01])
     weights = {"tracking": 1.0, "effort": 0.5, "voltage": 2.0, "abscissa": 0.1, "fts": 0.3}

@@ -108,6 +108,12 @@ CHECKS = {
 }
 
 
-@pytest.mark.parametrize("path", NOTEBOOKS, ids=lambda p: p.stem)
+# 02 and 03 (48 s and 82 s on 2 cores) in the slow run; their numbers are the library's, which
+# the default run checks directly (test_design_problem, test_sweep)
+@pytest.mark.parametrize(
+    "path",
+    [p if p.stem == "01_reproduce" else pytest.param(p, marks=pytest.mark.slow) for p in NOTEBOOKS],
+    ids=lambda p: p.stem,
+)
 def test_notebook_computes_the_right_numbers(path, tmp_path, monkeypatch):
     CHECKS[path.stem](_run(path, tmp_path, monkeypatch))
