@@ -160,7 +160,7 @@ def sweep_throughput(design, gains, num, coarse_N=8, repeats=2):
     )
     parts = {
         "simulation": eqx.filter_jit(
-            lambda p, t: jax.vmap(lambda tau: p.with_delay(tau).simulate(ctrl).q)(t)
+            lambda p, t: jax.vmap(lambda tau: p.with_delay(tau).simulate(ctrl, throw=False).q)(t)
         ),
         "linearisation (once)": eqx.filter_jit(lambda p, t: p.linearize(ctrl).A0),
     }
@@ -210,12 +210,12 @@ def simulation_paths(design, gains, num=16, repeats=2):
 
     def tracking(tau, rtol):
         if rtol is None:
-            sim = long.with_delay(tau).simulate(ctrl)
+            sim = long.with_delay(tau).simulate(ctrl, throw=False)
         else:
             sim = jd.simulate(
                 long.plant, ctrl, long.reference, tau, long.t1, None, x0=long.x0,
                 rtol=rtol, atol=1e-3 * rtol, saveat=grid, max_delay=0.4, max_steps=8192,
-                history_steps=4096,
+                history_steps=4096, throw=False,
             )  # fmt: skip
         return tracking_error(sim, scale), sim.num_steps, sim.result
 

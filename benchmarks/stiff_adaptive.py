@@ -313,7 +313,7 @@ def ros2_candidate(t1, settings):
         loop, y0 = p.paper_loop()
 
         def run(dt):
-            sol = c.block(jd.solve_dde(loop, y0, TAU, t1, dt, method="ros2"))
+            sol = c.block(jd.solve_dde(loop, y0, TAU, t1, dt, method="ros2", throw=False))
             idx = np.rint(samples / sol.dt).astype(int)
             return np.asarray(sol.xs)[idx][:, 0:10:2], dict(
                 steps=len(sol.ts) - 1, result=jd.solver.RESULTS.describe(int(sol.result))
@@ -339,7 +339,7 @@ def jaxdelay_adaptive_candidate(t1, settings):
             lambda rtol: jd.solve_dde(
                 loop, y0, TAU, t1, rtol=rtol, atol=rtol * ATOL_PER_RTOL,
                 saveat=jnp.asarray(samples), jump_times=jnp.asarray([T_JUMP]),
-                max_steps=16384,
+                max_steps=16384, throw=False,
             )
         )  # fmt: skip
 

@@ -40,12 +40,14 @@ class Figure:
 @dataclasses.dataclass(frozen=True)
 class JointPanels(Figure):
     """One panel per joint: ``series`` label -> ``(N, n)`` joint positions [m / rad] at ``ts``
-    ``(N,)``; prismatic joints in mm, revolute in rad (as the paper's Fig. 5)."""
+    ``(N,)``; prismatic joints in mm, revolute in rad (as the paper's Fig. 5). Panels are
+    labelled with ``joint_names`` (default ``q1 .. qn``)."""
 
     ts: np.ndarray = None
     series: dict = None
     joint_types: tuple = ()
     reference: np.ndarray | None = None
+    joint_names: tuple = ()
 
 
 @dataclasses.dataclass(frozen=True)

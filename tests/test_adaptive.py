@@ -192,9 +192,9 @@ def test_gradient_in_gain_and_delay_matches_the_closed_form_derivative():
 
 def test_failures_are_flagged_not_hidden():
     f = forced(-1.0, 1.0, 0.5)
-    few = solve_dde(f, jnp.ones(1), 0.3, 5.0, rtol=1e-10, atol=1e-12, max_steps=10)
+    few = solve_dde(f, jnp.ones(1), 0.3, 5.0, rtol=1e-10, atol=1e-12, max_steps=10, throw=False)
     assert int(few.result) & RESULTS.MAX_STEPS_REACHED
-    blowup = solve_dde(lambda t, x, xd, a: x * xd, jnp.ones(1), 0.0, 2.0)  # x = 1/(1 - t)
+    blowup = solve_dde(lambda t, x, xd, a: x * xd, jnp.ones(1), 0.0, 2.0, throw=False)  # 1/(1-t)
     assert int(blowup.result) & RESULTS.DIVERGED
     assert 0.9 < float(blowup.divergence_time) <= 1.0 + 1e-6
 

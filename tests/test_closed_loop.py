@@ -212,5 +212,6 @@ def test_ros2_off_grid_delayed_velocity_feedback_stays_stable_and_converges():
     class HermiteROS2(jd.solver.ROS2):
         linear_history = False
 
-    bad = simulate(plant, pd, ref, tau, 1.5, 1e-3, x0=jnp.zeros(2), method=HermiteROS2())
+    bad = simulate(plant, pd, ref, tau, 1.5, 1e-3, x0=jnp.zeros(2), method=HermiteROS2(),
+                   throw=False)  # fmt: skip
     assert int(bad.result) != 0 or float(jnp.max(jnp.abs(bad.q))) > 10.0

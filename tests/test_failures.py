@@ -316,7 +316,7 @@ def test_sweep_summary_skips_failed_simulations():
 
 
 def test_a_blow_up_before_overflow_is_a_failure_with_its_time():
-    sol = solve_dde(_grow, jnp.ones(1), 0.0, 1.0, 1e-3, divergence_bound=1e8)
+    sol = solve_dde(_grow, jnp.ones(1), 0.0, 1.0, 1e-3, divergence_bound=1e8, throw=False)
     assert int(sol.result) == RESULTS.BOUND_EXCEEDED
     # x = exp(40 t) passes 1e8 at t = ln(1e8) / 40 = 0.4605 s (closed form), within a step
     assert abs(float(sol.divergence_time) - np.log(1e8) / 40) <= 1e-3 + 1e-9
@@ -339,9 +339,10 @@ def test_readme_table_lists_these_cases():
     import test_probe_inputs
     import test_probe_solver
     import test_probe_state
+    import test_throw
 
-    for module in (test_probe_inputs, test_probe_solver, test_probe_state):
-        cases = [getattr(module, t, []) for t in ("RAISES", "CLI", "STAGES")]
+    for module in (test_probe_inputs, test_probe_solver, test_probe_state, test_throw):
+        cases = [getattr(module, t, []) for t in ("RAISES", "CLI", "STAGES", "CASES")]
         assert {c[0] for table in cases for c in table} <= listed(module.__name__ + ".py")
 
 

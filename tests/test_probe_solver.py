@@ -61,7 +61,7 @@ def test_saveat_times_never_reached_are_nan():
     accepted step are NaN (they held the last step's cubic extrapolated, finite numbers that
     read as data); x(t0) and the flag stay."""
     ts = jnp.array([0.0, 0.25, 0.5, 1.0])
-    sol = solve_dde(_decay, jnp.ones(1), 0.01, 1.0, saveat=ts, max_steps=3)
+    sol = solve_dde(_decay, jnp.ones(1), 0.01, 1.0, saveat=ts, max_steps=3, throw=False)
     assert int(sol.result) == RESULTS.MAX_STEPS_REACHED
     xs = np.asarray(sol.xs[:, 0])
     assert xs[0] == 1.0 and np.all(np.isnan(xs[1:]))
@@ -73,7 +73,8 @@ def test_an_unstable_adaptive_run_stopped_by_max_steps_shows_nothing_beyond_its_
     accepted step extrapolated to later saveat times: now NaN, and every finite output is an
     accepted state or lies between two."""
     ts = jnp.linspace(0.0, 1.0, 201)
-    sol = solve_dde(_grow, jnp.ones(1), 0.1, 1.0, saveat=ts, max_steps=20, divergence_bound=BOUND)
+    sol = solve_dde(_grow, jnp.ones(1), 0.1, 1.0, saveat=ts, max_steps=20, divergence_bound=BOUND,
+                    throw=False)  # fmt: skip
     assert int(sol.result) == RESULTS.MAX_STEPS_REACHED and float(sol.divergence_time) == np.inf
     xs, t = np.asarray(sol.xs[:, 0]), np.asarray(ts)
     last = int(sol.num_steps) - 1
@@ -87,7 +88,7 @@ def test_adaptive_divergence_is_flagged_with_its_time_and_nothing_after_it():
     """x = exp(40 t) passes 1e8 at 0.4605 s: BOUND_EXCEEDED at the end of the first accepted
     step beyond it (as on the fixed grid), that state kept, every later saved time NaN."""
     ts = jnp.linspace(0.0, 1.0, 101)
-    sol = solve_dde(_grow, jnp.ones(1), 0.1, 1.0, saveat=ts, divergence_bound=BOUND)
+    sol = solve_dde(_grow, jnp.ones(1), 0.1, 1.0, saveat=ts, divergence_bound=BOUND, throw=False)
     assert int(sol.result) == RESULTS.BOUND_EXCEEDED
     t_div = float(sol.divergence_time)
     assert T_BOUND <= t_div < T_BOUND + 0.05
@@ -102,7 +103,7 @@ def test_adaptive_divergence_is_flagged_with_its_time_and_nothing_after_it():
 def test_fixed_step_divergence_keeps_the_diverged_state_and_fills_nan_after_it():
     """Fixed steps integrate the whole grid; after the first state beyond the bound they used to
     return the blow-up's arithmetic (finite up to 2e17 here, then inf): now NaN, as adaptive."""
-    sol = solve_dde(_grow, jnp.ones(1), 0.0, 1.0, 1e-3, divergence_bound=BOUND)
+    sol = solve_dde(_grow, jnp.ones(1), 0.0, 1.0, 1e-3, divergence_bound=BOUND, throw=False)
     assert int(sol.result) == RESULTS.BOUND_EXCEEDED
     t_div = float(sol.divergence_time)
     assert abs(t_div - T_BOUND) <= 1e-3 + 1e-9
@@ -114,7 +115,7 @@ def test_fixed_step_divergence_keeps_the_diverged_state_and_fills_nan_after_it()
 def test_fixed_step_overflow_is_diverged_at_the_first_non_finite_state():
     """x' = x^2 from 1 overflows before t = 1: DIVERGED at the first non-finite grid state, and
     NaN (not inf, not a mix) after it."""
-    sol = solve_dde(_blow_up, jnp.ones(1), 0.0, 1.5, 1e-3)
+    sol = solve_dde(_blow_up, jnp.ones(1), 0.0, 1.5, 1e-3, throw=False)
     assert int(sol.result) & RESULTS.DIVERGED
     t_div = float(sol.divergence_time)
     xs, t = np.asarray(sol.xs[:, 0]), np.asarray(sol.ts)
@@ -125,7 +126,7 @@ def test_fixed_step_overflow_is_diverged_at_the_first_non_finite_state():
 
 def test_a_start_beyond_the_bound_is_flagged_at_t0_on_both_paths():
     for dt in (None, 0.1):
-        sol = solve_dde(_decay, jnp.full(1, 1e9), 0.1, 1.0, dt, divergence_bound=BOUND)
+        sol = solve_dde(_decay, jnp.full(1, 1e9), 0.1, 1.0, dt, divergence_bound=BOUND, throw=False)
         assert int(sol.result) & RESULTS.BOUND_EXCEEDED, dt
         assert float(sol.divergence_time) == 0.0, dt
 
@@ -143,7 +144,8 @@ def test_simulate_after_max_steps_has_nan_states_and_voltages_but_its_references
     pd = DelayedPD(5.0 * plant.motors.back_emf_gain(), jnp.zeros(1))
     ref = JointStep([0.0], [0.0], 0.1)
     x0 = jnp.array([0.01, 0.0])  # off the reference: the loop moves from t = 0
-    short = simulate(plant, pd, ref, 0.2, 0.5, x0=x0, saveat=jnp.array([0.25, 0.5]), max_steps=3)
+    short = simulate(plant, pd, ref, 0.2, 0.5, x0=x0, saveat=jnp.array([0.25, 0.5]), max_steps=3,
+                     throw=False)  # fmt: skip
     assert int(short.result) == RESULTS.MAX_STEPS_REACHED
     for field in (short.q, short.qd, short.u):
         assert np.all(np.isnan(np.asarray(field)))

@@ -333,7 +333,7 @@ def test_stiff_ros2_bounded_and_accurate_rk4_reports_divergence():
     assert err.max() < 1e-3  # first step: R(-1e3) ~ 8e-4 of the fast transient
     assert err[5:].max() < 1e-5  # after it: the slow dynamics to O(h^2)
 
-    bad = solve_dde(vf, x0, 1.0, 3.0, 1e-3, method="rk4")
+    bad = solve_dde(vf, x0, 1.0, 3.0, 1e-3, method="rk4", throw=False)
     assert int(bad.result) & RESULTS.DIVERGED
     t_div = float(bad.divergence_time)
     assert 0.0 < t_div < 3.0

@@ -63,7 +63,19 @@ def _design_run(args) -> int:
     if args.command == "compare":
         for ref, r in metrics["tracking_ratio_learned_over_formula"].items():
             print(f"  {ref}: tracking error learned / eq. (19) = {r:.3g}")
+    opt = metrics.get("optimizer", {})
+    if not opt.get("finite", True):  # written and reported, but not a design: say so, exit 3
+        print(
+            f"jaxdelay {args.command}: no finite loss, no design: {opt.get('reason', '')} "
+            f"(see {args.out}/report.md)",
+            file=sys.stderr,
+        )
+        return NO_FINITE_RESULT
     return 0
+
+
+#: exit code of a design run that ended without a finite loss (its files are written)
+NO_FINITE_RESULT = 3
 
 
 #: (argparse dest, config section, config key) of each command's shortcut flags

@@ -88,12 +88,12 @@ class Report:
                     printed = "" if r.printed is None else _num(r.printed)
                     unit = f" {r.unit}" if r.unit else ""
                     out.append(
-                        f"| {r.quantity} | {printed} | {_num(r.computed)}{unit} | {ratio} | "
-                        f"{r.status} | {r.note} |"
+                        f"| {_esc(r.quantity)} | {printed} | {_num(r.computed)}{unit} | {ratio} | "
+                        f"{r.status} | {_esc(r.note)} |"
                     )
                 out.append("")
             for t in s.tables:
-                out += [f"*{t.caption}*", "", "| " + " | ".join(t.columns) + " |"]
+                out += [f"*{t.caption}*", "", "| " + " | ".join(map(_esc, t.columns)) + " |"]
                 out.append("|" + "---|" * len(t.columns))
                 out += ["| " + " | ".join(_cell(c) for c in row) + " |" for row in t.rows]
                 out.append("")
@@ -119,6 +119,54 @@ class Report:
         return md, js
 
 
+_TYPE_WORDS = {"P": "prismatic", "R": "revolute"}
+
+
+def robot_preamble(robot, tau: float | None = None) -> str:
+    """A report's first paragraph: the robot at hand (its name, joints base to tip with their
+    types, rest point q0, reference amplitudes, gravity, the gain unit N_v C_E), and the delay.
+
+    ``robot``: an :class:`jaxdelay.app.robot.Robot` (or anything with its ``name``,
+    ``joint_names``, ``q0``, ``amplitude`` and ``plant``). Only the paper preset (``name ==
+    "paper"``) is described as the paper's robot."""
+    chain, names = robot.plant.chain, tuple(robot.joint_names)
+    types = tuple(chain.joint_types)
+    joints = ", ".join(f"{nm} ({_TYPE_WORDS.get(t, t)})" for nm, t in zip(names, types))
+    what = (
+        "the paper's robot (Tables 1-2)"
+        if robot.name == "paper"
+        else f"{robot.name} (URDF chain with the motors of [robot.motors])"
+    )
+    unit = "m or rad" if "P" in types and "R" in types else ("m" if "P" in types else "rad")
+    parts = [
+        f"**Robot**: {what}, {len(names)} joints from base to tip: {joints}.",
+        f"Rest point q0 = {_vec(robot.q0)} {unit}; reference amplitude "
+        f"{_vec(robot.amplitude)} {unit}; gravity {_vec(chain.gravity)} m/s^2 in the base frame.",
+        f"Gain unit N_v C_E = {_vec(robot.plant.motors.back_emf_gain())} "
+        + {"m": "V s/m", "rad": "V s/rad"}.get(unit, "V s/rad (V s/m for a prismatic joint)")
+        + ".",
+    ]
+    if tau is not None:
+        parts.append(f"Design delay tau = {tau:g} s.")
+    return " ".join(parts)
+
+
+def delay_text(tc: float, digits: int = 4) -> str:
+    """A critical delay [s] in words: ``"0.1026 s"``, or what 0, inf and nan mean."""
+    tc = float(tc)
+    if tc == math.inf:
+        return "none (stable at every delay)"
+    if math.isnan(tc):
+        return "not found"
+    if tc == 0:
+        return "0 s (unstable without delay)"
+    return f"{tc:.{digits}g} s"
+
+
+def _vec(v) -> str:
+    return "[" + ", ".join(f"{float(x):.4g}" for x in np.asarray(v, float).ravel()) + "]"
+
+
 def _num(x: float) -> str:
     if x == 0 or not math.isfinite(x):
         return str(x)
@@ -126,7 +174,12 @@ def _num(x: float) -> str:
 
 
 def _cell(c) -> str:
-    return _num(c) if isinstance(c, float) else str(c)
+    return _num(c) if isinstance(c, float) else _esc(str(c))
+
+
+def _esc(text: str) -> str:
+    """A table cell's text with its pipes escaped (|F(y*)|, |s - s(N)| would split the cell)."""
+    return str(text).replace("|", "\\|")
 
 
 def _anchor(title: str) -> str:

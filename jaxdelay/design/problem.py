@@ -175,8 +175,13 @@ class DesignProblem(eqx.Module):
     def loop(self, controller: AbstractController) -> ClosedLoop:
         return ClosedLoop(self.plant, controller, self.reference)
 
-    def simulate(self, controller: AbstractController, dt: float | None = None) -> Simulation:
-        """The delayed closed loop with ``controller`` (``dt`` overrides the problem's step)."""
+    def simulate(
+        self, controller: AbstractController, dt: float | None = None, *, throw: bool = True
+    ) -> Simulation:
+        """The delayed closed loop with ``controller`` (``dt`` overrides the problem's step).
+
+        ``throw``: as :func:`jaxdelay.simulate`'s (a failure raises by default); the loss and
+        the metrics pass ``False`` and report a failure themselves (a NaN loss, ``failed``)."""
         return simulate(
             self.plant,
             controller,
@@ -187,6 +192,7 @@ class DesignProblem(eqx.Module):
             x0=self.x0,
             method=self.method,
             max_delay=self.max_delay,
+            throw=throw,
         )
 
     def linearize(self, controller: AbstractController) -> Linearization:
@@ -263,7 +269,7 @@ def _term_values(problem: DesignProblem, controller: AbstractController) -> tupl
     active = [t.weight > 0 for t in problem.terms]
     sim = lin = None
     if any(a and isinstance(t, AbstractSimulationTerm) for a, t in zip(active, problem.terms)):
-        sim = problem.simulate(controller)
+        sim = problem.simulate(controller, throw=False)
     if any(a and isinstance(t, AbstractLinearizationTerm) for a, t in zip(active, problem.terms)):
         lin = linearize(problem.loop(controller), warn=False)
     out = []
@@ -293,7 +299,7 @@ def _loss_jit(problem: DesignProblem, controller: AbstractController) -> Array:
 @eqx.filter_jit
 def _metrics_jit(problem: DesignProblem, controller, dt, trajectory):
     """``(DesignMetrics, Newton converged, Newton residual norm)``."""
-    sim = problem.simulate(controller, dt)
+    sim = problem.simulate(controller, dt, throw=False)
     per_joint = {}
     for name, kind in (("tracking", Tracking), ("effort", Effort), ("voltage", VoltageExcess)):
         term = _first(problem.terms, kind)

@@ -31,7 +31,8 @@ from jaxdelay.solver.memory import (
     fixed_step_grid,
     ring_size,
 )
-from jaxdelay.solver.solution import raise_if_failed
+from jaxdelay.solver.solution import raise_if_failed, throw_if_failed, time_reached
+from jaxdelay.solver.solve_dde import check_throw
 from jaxdelay.validate import is_concrete
 
 #: a loop state component beyond this (SI units: rad, m, rad/s, m/s, A) counts as diverged. The
@@ -137,6 +138,7 @@ def simulate(
     max_delay: float | None = None,
     max_steps: int = 4096,
     divergence_bound: float | None = DIVERGENCE_BOUND,
+    throw: bool = True,
 ) -> Simulation:
     """Simulate the delayed closed loop from t = 0 to ``t1`` with a constant history.
 
@@ -162,6 +164,12 @@ def simulate(
             (see :func:`jaxdelay.solve_dde`): raise it for tight tolerances.
         divergence_bound: a state component beyond it flags the run as diverged
             (``RESULTS.BOUND_EXCEEDED``; default :data:`DIVERGENCE_BOUND`; ``None``: off).
+        throw: ``True`` (default): a simulation that fails (``DIVERGED``, ``BOUND_EXCEEDED`` or
+            ``MAX_STEPS_REACHED``) raises :class:`jaxdelay.SolverFailedError` naming the flags,
+            the time reached or the divergence time, and what to change (``max_steps``,
+            ``rtol``, the gains or delay), also under ``jit`` and ``vmap`` (any member); see
+            :func:`jaxdelay.solve_dde`. ``False``: return the flagged :class:`Simulation`
+            (``result``; NaN after the failure), for vmapped sweeps and the design layer.
 
     Returns:
         A :class:`Simulation`. Voltages are recomputed at the output times from the stored
@@ -169,14 +177,17 @@ def simulate(
         (fixed steps; exact when tau/dt is an integer). After a failure (``result`` nonzero)
         q, qd, z and u are NaN at every output time past it, as in :func:`jaxdelay.solve_dde`:
         an adaptive ``saveat`` time beyond the last accepted step (``MAX_STEPS_REACHED``), or a
-        fixed-step time after the first diverged state; the references stay.
+        fixed-step time after the first diverged state; the references stay (with
+        ``throw=False``; by default a failure raises).
 
     Raises:
         ValueError: the inputs :func:`jaxdelay.solve_dde` refuses, and, before compiling, a
             simulation whose memory estimate (the solver's arrays and the Simulation's, per
             output time) exceeds the bound of :mod:`jaxdelay.solver.memory` (half the device's or
             the physical memory, or ``JAXDELAY_MEMORY_LIMIT``).
+        SolverFailedError: ``throw=True`` and the simulation failed (see ``throw``).
     """
+    check_throw(throw)
     loop = ClosedLoop(plant, controller, reference)
     n = plant.n
     if x0 is None:
@@ -200,19 +211,33 @@ def simulate(
             max_steps=max_steps,
             max_delay=max_delay,
             divergence_bound=divergence_bound,
+            throw=False,
         )
-        return _post_process(loop, sol.ts, sol.xs, y0, sol, sol.dense)
-    sol = solve_dde(
-        loop,
-        y0,
-        tau,
-        t1,
-        dt,
-        method="ros2" if method is None else method,
-        max_delay=max_delay,
-        divergence_bound=divergence_bound,
+        sim = _post_process(loop, sol.ts, sol.xs, y0, sol, sol.dense)
+    else:
+        sol = solve_dde(
+            loop,
+            y0,
+            tau,
+            t1,
+            dt,
+            method="ros2" if method is None else method,
+            max_delay=max_delay,
+            divergence_bound=divergence_bound,
+            throw=False,
+        )
+        sim = _post_process(loop, sol.ts, sol.xs, y0, sol, None)
+    if not throw:
+        return sim
+    return throw_if_failed(
+        sim,
+        sim.result,
+        sim.divergence_time,
+        lambda: time_reached(sol, 0.0),
+        what="simulate",
+        t1=t1,
+        max_steps=max_steps if dt is None else None,
     )
-    return _post_process(loop, sol.ts, sol.xs, y0, sol, None)
 
 
 def _check_memory(loop: ClosedLoop, tau, t1, dt, max_delay, saveat, max_steps) -> None:

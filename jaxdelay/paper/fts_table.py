@@ -75,11 +75,15 @@ def design_loops(design, gain_sets: dict) -> dict:
     return out
 
 
-def state_name(i: int, n_joints: int) -> str:
-    """Name of state ``i`` of the loop state ``(q1, q1', ..., qn, qn', z1, ..., zn)``."""
+def state_name(i: int, n_joints: int, joint_names=None) -> str:
+    """Name of state ``i`` of the loop state ``(q1, q1', ..., qn, qn', z1, ..., zn)``; with
+    ``joint_names``, joint j's position, velocity and integral state are ``name``, ``name'``
+    and ``z(name)``."""
+    names = joint_names or [f"q{j + 1}" for j in range(n_joints)]
     if i < 2 * n_joints:
-        return f"q{i // 2 + 1}" + ("'" if i % 2 else "")
-    return f"z{i - 2 * n_joints + 1}"
+        return names[i // 2] + ("'" if i % 2 else "")
+    j = i - 2 * n_joints
+    return f"z{j + 1}" if joint_names is None else f"z({names[j]})"
 
 
 def fts_comparison(
@@ -91,6 +95,7 @@ def fts_comparison(
     method: RadauSteps | None = None,
     t_max: float = 5.0,
     amplitude=AMPLITUDE,
+    joint_names=None,
 ) -> tuple[Table, Curves, list[str], dict]:
     """Theorem 1 vs exact FTS for ``loops = {label: (A0, A1, controller_states)}`` at ``tau``.
 
@@ -99,7 +104,8 @@ def fts_comparison(
     sup-norm :func:`~jaxdelay.stability.fts` vmapped over the pairs (one grid, a polished
     horizon per pair), its grid on the refined mesh (the convergence check: G at the shared
     grid times) and one M2 grid.
-    ``amplitude``: the joint amplitudes of the robot weight (default the paper robot's).
+    ``amplitude``: the joint amplitudes of the robot weight (default the paper robot's);
+    ``joint_names``: the names of the states in 'bound reached by' (default q1..qn).
     """
     method = RadauSteps() if method is None else method
     n_joints = int(np.asarray(amplitude).size)
@@ -132,7 +138,7 @@ def fts_comparison(
                 r = beta / alpha
                 t1h = theorem1_horizons[p]
                 T = float(sup.horizon[p])
-                worst = state_name(int(sup.worst_row[p]), n_joints)
+                worst = state_name(int(sup.worst_row[p]), n_joints, joint_names)
                 row = dict(
                     weight=wname,
                     alpha=alpha,
@@ -157,7 +163,7 @@ def fts_comparison(
                 growth[label] = (ts[inside], g[inside])
     table = Table(
         f"Finite-time stability at tau = {tau} s: Theorem 1 against the exact horizon in the "
-        "paper's own norm (Definition 3: |phi(s)|_W <= alpha for every s, |x(t)|_W < beta, "
+        "norm of Definition 3 (|phi(s)|_W <= alpha for every s, |x(t)|_W < beta, "
         "|v|_W = max_i w_i |v_i|; G from the fundamental matrix) and in "
         f"M2 (L2 history); weight 'robot': positions / amplitude, velocities / (amplitude x "
         f"{BANDWIDTH:g} rad/s), integral states x {BANDWIDTH:g} rad/s / amplitude; max G and "
@@ -187,7 +193,7 @@ def fts_comparison(
         logy=True,
     )
     findings = [
-        "Exact finite-time stability in the paper's sense (Definition 3, initial functions "
+        "Exact finite-time stability in the sense of Definition 3 (initial functions "
         "bounded pointwise): G(t) = max_i [sum_j |(W X W^-1)_ij| + int sum_j |(W X A1 W^-1)_ij|] "
         "from the fundamental matrix X (Radau IIA collocation on a graded mesh, segment by "
         f"segment); the refined mesh changes G by at most {worst_change:.1e} (relative) on any "

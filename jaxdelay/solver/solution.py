@@ -3,25 +3,32 @@
 from __future__ import annotations
 
 import enum
+import functools
 from collections.abc import Callable
 
 import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
-from equinox.internal import buffer_at_set
+from equinox.internal import buffer_at_set, unvmap_any
+
+from jaxdelay.validate import is_concrete
 
 from .rodas4 import dense_output
 
 __all__ = [
     "RESULTS",
+    "THROW_FLAGS",
     "DenseSolution",
     "Solution",
     "SolverFailedError",
     "diverged",
     "divergence_flags",
+    "failure_message",
     "nan_after_divergence",
     "raise_if_failed",
+    "throw_if_failed",
+    "time_reached",
 ]
 
 
@@ -55,6 +62,13 @@ class RESULTS(enum.IntFlag):
     :attr:`Solution.divergence_time` is the earliest such time. (A loss on a trajectory that
     diverged inside its horizon is therefore NaN, not a huge finite number.)
 
+    **By default a failure raises** (``throw=True`` of :func:`~jaxdelay.solve_dde` and
+    :func:`~jaxdelay.simulate`, as diffrax's): :class:`SolverFailedError` on
+    ``DIVERGED``, ``BOUND_EXCEEDED`` or ``MAX_STEPS_REACHED`` (:data:`THROW_FLAGS`), naming the
+    flags, the time reached or the divergence time, and what to change. ``throw=False`` returns
+    the flagged, NaN-filled result instead (what a vmapped sweep or an optimiser wants, since a
+    vmapped ``throw=True`` raises if any member fails).
+
     Flags combine with bitwise or (``3`` = both of the first two; ``RESULTS(3)`` names them),
     which is why this is an :class:`enum.IntFlag` and not an ``eqx.Enumeration``: an
     Enumeration holds one value per run, and a solve can fail in several ways at once. The
@@ -82,6 +96,11 @@ _DESCRIPTIONS = {
     RESULTS.BOUND_EXCEEDED: "diverged (state beyond divergence_bound)",
     RESULTS.MAX_STEPS_REACHED: "max_steps reached before t1 (raise max_steps or loosen rtol)",
 }
+
+#: the flags on which :func:`~jaxdelay.solve_dde` and :func:`~jaxdelay.simulate` raise by default
+#: (``throw=True``): the outputs stop being a solution before ``t1``. ``DELAY_OUT_OF_RANGE``
+#: alone does not raise: a traced delay is clipped and the trajectory is the clipped delay's.
+THROW_FLAGS = RESULTS.DIVERGED | RESULTS.BOUND_EXCEEDED | RESULTS.MAX_STEPS_REACHED
 
 
 def diverged(x, bound) -> jax.Array:
@@ -320,3 +339,125 @@ def raise_if_failed(result, divergence_time, *, what: str) -> None:
         f"{what} failed{where}: {RESULTS.describe(code)}; first diverged state "
         f"at t = {t_div} (inf = none)."
     )
+
+
+def time_reached(sol: Solution, t0: float) -> jax.Array:
+    """The time up to which ``sol`` is a solution: the end of the last accepted step (adaptive
+    steps; ``t0`` if none was accepted), or the grid's last time (fixed steps). Batched as
+    ``sol`` is when called inside ``vmap``."""
+    if sol.dense is None:
+        return sol.ts[-1]
+    dense = sol.dense
+    last = jnp.maximum(dense.num_steps - 1, 0)
+    end = dense.t_start[last] + dense.h[last]
+    return jnp.where(dense.num_steps > 0, end, jnp.asarray(t0, end.dtype))
+
+
+def failure_message(
+    result, divergence_time, t_reached, *, what: str, t1: float, max_steps: int | None = None
+) -> str | None:
+    """The message of a failed solve (host values, batched alike, any shape), ``None`` when no
+    ``result`` holds a :data:`THROW_FLAGS` flag.
+
+    It names ``what`` failed (and which batch member, of how many failed), the first failed
+    member's :class:`RESULTS` flags (:meth:`RESULTS.describe`), the divergence time or the time
+    the solve reached, and what to change: ``max_steps`` or ``rtol`` for ``MAX_STEPS_REACHED``,
+    the delay, gains or steps for a divergence, or ``throw=False`` for the flagged result.
+    """
+    result = np.asarray(result).astype(np.int64)
+    failed = (result & int(THROW_FLAGS)) != 0
+    if not np.any(failed):
+        return None
+    bad = np.flatnonzero(failed.reshape(-1))
+    first = int(bad[0])
+    code = int(result.reshape(-1)[first])
+    t_div = float(np.broadcast_to(np.asarray(divergence_time), result.shape).reshape(-1)[first])
+    t_end = float(np.broadcast_to(np.asarray(t_reached), result.shape).reshape(-1)[first])
+    flags = RESULTS(code)
+    member = ""
+    if result.ndim:
+        index = tuple(int(i) for i in np.unravel_index(first, result.shape))
+        member = f" (batch member {index[0] if len(index) == 1 else index}; "
+        member += f"{bad.size} of {result.size} failed)"
+    text = [f"{what} failed{member}: {RESULTS.describe(code)} (result {code})."]
+    todo = []
+    if flags & (RESULTS.DIVERGED | RESULTS.BOUND_EXCEEDED):
+        text.append(
+            f"The first diverged state is at t = {t_div:.6g} (t1 = {t1:g}); every output after "
+            "it is NaN."
+        )
+        todo.append(
+            "check that the system is stable at this delay (a loop: its gains and delay), or take "
+            "smaller steps (dt, rtol; an L-stable method for a stiff system)"
+        )
+    if flags & RESULTS.MAX_STEPS_REACHED:
+        steps = "" if max_steps is None else f" = {max_steps}"
+        text.append(
+            f"The solve stopped at t = {t_end:.6g} of t1 = {t1:g} after max_steps{steps} step "
+            "attempts; every output after it is NaN."
+        )
+        todo.append("raise max_steps, loosen rtol (and atol)")
+    todo.append("pass throw=False to get the flagged result (its .result; see jaxdelay.RESULTS)")
+    text.append("To go on: " + "; ".join(todo[:-1]) + "; or " + todo[-1] + ".")
+    return " ".join(text)
+
+
+def throw_if_failed(
+    x, result, divergence_time, t_reached, *, what: str, t1: float, max_steps: int | None = None
+):
+    """``x`` (any pytree), after raising :class:`SolverFailedError` if a ``result`` holds a
+    :data:`THROW_FLAGS` flag (the ``throw=True`` of :func:`~jaxdelay.solve_dde`); the message is
+    :func:`failure_message`'s.
+
+    Concrete results (an eager call) are checked on the host: the error is raised here, with
+    this call's traceback. Traced ones (inside ``jit``, ``vmap``, ``grad``) are checked where
+    the program runs, as ``equinox.error_if`` does: the arrays of ``x`` pass through a
+    ``lax.cond`` on the failure (unbatched: any member of a ``vmap``) whose failing branch is a
+    host callback that raises; the error then surfaces from the compiled call (a
+    ``JaxRuntimeError`` whose message holds this one). The check is kept only if the returned
+    ``x`` is used. Derivatives pass straight through (a ``custom_jvp``).
+
+    ``t_reached`` may be a function of no arguments that returns it, called only when needed (a
+    successful eager call computes nothing more than the read of ``result``).
+    """
+    message = functools.partial(failure_message, what=what, t1=t1, max_steps=max_steps)
+    if is_concrete((result, divergence_time)):
+        if np.all((np.asarray(result) & int(THROW_FLAGS)) == 0):
+            return x
+        t_reached = t_reached() if callable(t_reached) else t_reached
+        raise SolverFailedError(message(result, divergence_time, t_reached))
+    t_reached = t_reached() if callable(t_reached) else t_reached
+    dynamic, static = eqx.partition(x, eqx.is_array)
+    leaves, treedef = jax.tree_util.tree_flatten(dynamic)
+    leaves = _checked_in_graph(message, tuple(leaves), result, divergence_time, t_reached)
+    return eqx.combine(jax.tree_util.tree_unflatten(treedef, list(leaves)), static)
+
+
+def _checked_in_graph(message, leaves, result, divergence_time, t_reached):
+    def raise_on_host(result, divergence_time, t_reached):
+        text = message(result, divergence_time, t_reached)
+        raise SolverFailedError(text or f"{message.keywords['what']} failed")
+
+    @jax.custom_jvp
+    def checked(leaves, result, divergence_time, t_reached):
+        # unbatched: under vmap the cond stays a cond, so the callback runs only on a failure
+        pred = unvmap_any((result & int(THROW_FLAGS)) != 0)
+        struct = jax.eval_shape(lambda: leaves)
+
+        def fail():
+            return jax.pure_callback(
+                raise_on_host,
+                struct,
+                result,
+                divergence_time,
+                t_reached,
+                vmap_method="broadcast_all",
+            )
+
+        return jax.lax.cond(pred, fail, lambda: leaves)
+
+    @checked.defjvp
+    def checked_jvp(primals, tangents):
+        return checked(*primals), tangents[0]
+
+    return checked(leaves, result, divergence_time, t_reached)

@@ -36,10 +36,17 @@ from .memory import (
 )
 from .rk4 import RK4
 from .ros2 import ROS2
-from .solution import RESULTS, Solution, divergence_flags, nan_after_divergence
+from .solution import (
+    RESULTS,
+    Solution,
+    divergence_flags,
+    nan_after_divergence,
+    throw_if_failed,
+    time_reached,
+)
 from .stepper import AbstractStepper
 
-__all__ = ["METHODS", "solve_dde", "stepper_for"]
+__all__ = ["METHODS", "check_throw", "solve_dde", "stepper_for"]
 
 #: the fixed-step methods by name: the one place where a ``method=`` string becomes a stepper
 METHODS: dict[str, Callable[[], AbstractStepper]] = {
@@ -241,6 +248,12 @@ def _solve_adaptive(
 # --- argument checks (host side, before compiling) ------------------------------------
 
 
+def check_throw(throw) -> None:
+    """``throw`` must be a Python or NumPy bool: it chooses the program, so it is never traced."""
+    if not isinstance(throw, bool | np.bool_):
+        raise ValueError(f"throw must be True or False, got {throw!r}.")
+
+
 def _check_divergence_bound(bound) -> float:
     """``None`` (no bound: only non-finite states count as divergence) or a float > 0."""
     if bound is None:
@@ -404,6 +417,7 @@ def solve_dde(
     max_delay: float | None = None,
     checkpoint_every: int | None = None,
     divergence_bound: float | None = None,
+    throw: bool = True,
 ) -> Solution:
     """Solve ``x'(t) = f(t, x(t), x(t - tau), args)`` on ``[t0, t1]``.
 
@@ -460,10 +474,18 @@ def solve_dde(
         divergence_bound: static float > 0 or ``None``: a state with a component beyond it
             in absolute value counts as diverged (``RESULTS.BOUND_EXCEEDED``), so that a
             blow-up is flagged before it overflows; ``None``: only non-finite states count.
+        throw: ``True`` (default, as diffrax's ``diffeqsolve``): a solve that fails
+            (``DIVERGED``, ``BOUND_EXCEEDED`` or ``MAX_STEPS_REACHED``) raises
+            :class:`~jaxdelay.SolverFailedError`, naming the flags, the time reached or the
+            divergence time, and what to change; also under ``jit`` (the error then comes out of
+            the compiled call, a ``JaxRuntimeError`` holding the message) and under ``vmap``,
+            where it raises if **any** member fails. ``False``: return the flagged result
+            (``sol.result``; NaN after the failure), for vmapped sweeps and optimisers that
+            handle failures themselves. ``DELAY_OUT_OF_RANGE`` alone never raises.
 
     Returns:
         :class:`Solution` with ``ts`` ``(N+1,)``, ``xs`` ``(N+1, n)``, ``result`` and
-        ``divergence_time``. Failures inside ``jit`` are never raised: inspect
+        ``divergence_time``. With ``throw=False`` a failure is only flagged: inspect
         ``sol.result`` or call ``sol.raise_if_failed()`` on the host. After a failure every
         output past it is NaN (see :class:`RESULTS`): an adaptive ``saveat`` time beyond the
         last accepted step, and a fixed-step state after the first diverged one.
@@ -488,10 +510,12 @@ def solve_dde(
             Also a ``dt`` that gives more than :data:`~jaxdelay.solver.memory.MAX_FIXED_STEPS`
             (2**30) steps, and a solve whose memory estimate exceeds the bound (one line naming
             the parameters, the estimate and the bound).
+        SolverFailedError: ``throw=True`` and the solve failed (see ``throw``).
     """
     t0, t1, dt, max_delay, n, dtype = _check_inputs(
         vector_field, history, tau, t1, dt, args, method, t0, max_delay
     )
+    check_throw(throw)
     past = history if callable(history) else ConstantHistory(jnp.asarray(history, dtype))
     if dt is None:
         rtol, atol = _check_adaptive_options(rtol, atol, saveat, jump_times, max_steps, dt0, t0, t1)
@@ -500,7 +524,7 @@ def solve_dde(
             adaptive_estimate(n, max_steps, n_saved),
             f"solve_dde with max_steps = {max_steps} (state size {n}, {n_saved} saved times)",
         )
-        return _solve_adaptive(
+        sol = _solve_adaptive(
             vector_field,
             past,
             jnp.asarray(tau, dtype),
@@ -516,6 +540,7 @@ def solve_dde(
             max_delay=max_delay,
             divergence_bound=_check_divergence_bound(divergence_bound),
         )
+        return _thrown(sol, t0, t1, max_steps) if throw else sol
     if rtol is not None or atol is not None or saveat is not None:
         raise ValueError("rtol, atol and saveat are for adaptive steps: leave dt=None to use them.")
     if checkpoint_every is not None:
@@ -539,7 +564,7 @@ def solve_dde(
     segment = checkpoint_every or max(1, math.ceil(math.sqrt(n_steps * buffer_size)))
     segment = min(segment, n_steps)
 
-    return _solve(
+    sol = _solve(
         stepper_for(method),
         vector_field,
         past,
@@ -553,4 +578,18 @@ def solve_dde(
         segment=segment,
         max_delay=max_delay,
         divergence_bound=_check_divergence_bound(divergence_bound),
+    )
+    return _thrown(sol, t0, t1, None) if throw else sol
+
+
+def _thrown(sol: Solution, t0: float, t1: float, max_steps: int | None) -> Solution:
+    """``sol``, after raising :class:`~jaxdelay.SolverFailedError` if it failed (``throw``)."""
+    return throw_if_failed(
+        sol,
+        sol.result,
+        sol.divergence_time,
+        lambda: time_reached(sol, t0),
+        what="solve_dde",
+        t1=t1,
+        max_steps=max_steps,
     )

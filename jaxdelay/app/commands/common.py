@@ -5,6 +5,7 @@ name (each a :class:`~jaxdelay.control.DelayedPD`), and the tables every report 
 from __future__ import annotations
 
 import collections
+import math
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -33,6 +34,8 @@ from jaxdelay.design import (
 from jaxdelay.design.sweep import bucket_size, delay_sweep
 from jaxdelay.document import Table
 from jaxdelay.io import DamagedFileError, read_npz
+from jaxdelay.loop.linearization import linearize
+from jaxdelay.optimize.adam import verify_checkpoint
 from jaxdelay.paper.references import HORIZON, paper_reference
 from jaxdelay.solver.memory import (
     MAX_FIXED_STEPS,
@@ -42,7 +45,7 @@ from jaxdelay.solver.memory import (
     ring_size,
 )
 from jaxdelay.solver.memory import check_memory as check_solve_memory
-from jaxdelay.stability import M2, SupNorm, state_weight
+from jaxdelay.stability import M2, SupNorm, spectral_abscissa, state_weight
 
 #: per-joint metrics of :meth:`PDDesign.metrics` ((n,) each) and loop-wide ones (scalars)
 PER_JOINT = ("tracking", "effort", "voltage")
@@ -196,15 +199,138 @@ def check_memory(problem: Problem, command: str) -> None:
             raise ConfigError(f"config keys {names}: {e}") from None
 
 
-def learn_stage(run: RunDir, problem: Problem, design: DesignProblem, formula: DelayedPD) -> dict:
-    """The optimisation stage: learned gains, loss history, wall time (resumable)."""
-    o = problem.config.optimize
+#: the search for a stable start: omega0 divided by SEARCH_FACTOR up to SEARCH_TRIES times (down
+#: to 1/4096 of the configured one) until the loop is stable, then bisection on log omega0 until
+#: the bracket [stable, unstable] is narrower than BISECTION_RATIO: about 9 abscissas in all
+SEARCH_FACTOR, SEARCH_TRIES, BISECTION_RATIO = 4.0, 6, 1.02
+
+
+@dataclass(frozen=True, eq=False)
+class SafeStart:
+    """The optimiser's start (:func:`safe_start`).
+
+    Attributes:
+        gains: the start controller.  omega0: its omega0 [rad/s].  abscissa: its loop's
+            spectral abscissa at the design delay [1/s] (< 0).
+        configured_omega0, configured_abscissa: the same for the configured omega0.
+        unstable_omega0: the smallest omega0 found unstable (the bisection's upper end; ``inf``
+            when the configured start is stable).
+        abscissas: how many abscissas the check computed.  note: a sentence when the start was
+            moved, else ``""``.
+    """
+
+    gains: object
+    omega0: float
+    abscissa: float
+    configured_omega0: float
+    configured_abscissa: float
+    unstable_omega0: float
+    abscissas: int
+    note: str
+
+
+@eqx.filter_jit
+def _loop_abscissa(loop, tau, N: int):
+    # module level: every omega0 of the search (and a second run) reuses the compiled program
+    trace_counts["start_abscissa"] += 1
+    lin = linearize(loop, warn=False)
+    return spectral_abscissa(lin.A0, lin.A1, tau, N=N)
+
+
+def safe_start(
+    design: DesignProblem, start_at, omega0: float, what: str, abscissa_of=None
+) -> SafeStart:
+    """A start whose linearised loop is stable at ``design.tau``: ``start_at(omega0)`` if its
+    spectral abscissa (Chebyshev degree ``design.N``) is < 0, else ``start_at(w)`` at the largest
+    stable ``w`` found by bisection below ``omega0``, with a note saying so (``what`` names the
+    start in it). A NaN abscissa (no root converged) counts as unstable. A
+    :class:`~jaxdelay.app.config.ConfigError` with advice when no omega0 down to
+    ``omega0 / 4096`` is stable. ``abscissa_of(controller) -> float``: how to compute the
+    abscissa (default: the linearised loop of ``design`` alone, one compiled program)."""
+    tau = float(design.tau)
+    count = 0
+    if abscissa_of is None:
+        abscissa_of = lambda c: _loop_abscissa(design.loop(c), design.tau, design.N)  # noqa: E731
+
+    def abscissa(w: float) -> float:
+        nonlocal count
+        count += 1
+        return float(abscissa_of(start_at(w)))
+
+    s0 = abscissa(omega0)
+    if s0 < 0:
+        return SafeStart(start_at(omega0), omega0, s0, omega0, s0, math.inf, count, "")
+    unstable = (
+        f"{what} at omega0 = {omega0:g} rad/s is unstable at tau = {tau:g} s (spectral "
+        f"abscissa {s0:+.3g} 1/s at N = {design.N})"
+    )
+    hi, lo = omega0, None
+    for _ in range(SEARCH_TRIES):
+        w = hi / SEARCH_FACTOR
+        s = abscissa(w)
+        if s < 0:
+            lo, s_lo = w, s
+            break
+        hi = w
+    if lo is None:
+        raise ConfigError(
+            f"config key 'problem.omega0': {unstable}, and so is every omega0 tried down to "
+            f"{hi:.3g} rad/s: the loop cannot be stabilised by lowering the gains; check "
+            "problem.tau, the [robot] and its motors"
+        )
+    while hi / lo > BISECTION_RATIO:
+        mid = math.sqrt(lo * hi)
+        s = abscissa(mid)
+        if s < 0:
+            lo, s_lo = mid, s
+        else:
+            hi = mid
+    note = (
+        f"{unstable}; starting from omega0 = {lo:.4g} rad/s instead, the largest stable omega0 "
+        f"found by bisection (abscissa {s_lo:+.3g} 1/s; {hi:.4g} rad/s is unstable). Set "
+        "problem.omega0 to choose the start."
+    )
+    return SafeStart(start_at(lo), lo, s_lo, omega0, s0, hi, count, note)
+
+
+def learn_stage(
+    run: RunDir, problem: Problem, design: DesignProblem, formula: DelayedPD, evaluation=None
+) -> dict:
+    """The optimisation stage: learned gains, loss history, wall time, why it stopped and the
+    start (:func:`safe_start`: moved to a stable omega0 if the configured one is unstable)
+    (resumable).
+
+    ``evaluation``: ``(design, dt)`` of an :func:`evaluate` the command runs later on the
+    training reference at the same delay and Chebyshev degree: the start's abscissa is read
+    from that compiled program (which the command compiles anyway) instead of compiling one of
+    its own; each check then costs one evaluation run."""
+    o, omega0 = problem.config.optimize, problem.config.problem.omega0
+    abscissa_of = None
+    if evaluation is not None:
+        ev_design, ev_dt = evaluation
+        if float(ev_design.tau) != float(design.tau) or ev_design.N != design.N:
+            raise ValueError("learn_stage: the evaluation is at another delay or degree")
+
+        def abscissa_of(c):
+            metrics = _metrics_of_sets(ev_design, stack({FORMULA: c, LEARNED: c}), ev_dt)
+            return metrics["abscissa"][0]
+
+    def start_at(w):  # eq. (19)'s Kp scales as omega0^2
+        scale = (w / omega0) ** 2
+        return problem.start_gains(eqx.tree_at(lambda c: c.Kp, formula, formula.Kp * scale))
 
     def compute():
+        checkpoint = run.path / "optimizer.ckpt"
+        if checkpoint.exists():  # a damaged one is refused before the start is checked
+            verify_checkpoint(checkpoint)
+        what = f"the optimiser's start (eq. (19)'s Kp, Kv = {o.td_init:g} s x Kp)"
+        start = safe_start(design, start_at, omega0, what, abscissa_of)
+        if start.note:
+            log(f"note: {start.note}")
         log(f"optimising Kp, Kv at tau = {float(design.tau)} s (adam, {o.steps} steps max)")
         res = learn(
             design,
-            problem.start_gains(formula),
+            start.gains,
             parametrization_from_name(o.parametrization),
             learning_rate=o.learning_rate,
             b1=o.b1,
@@ -212,7 +338,7 @@ def learn_stage(run: RunDir, problem: Problem, design: DesignProblem, formula: D
             patience=o.patience,
             rtol=o.rtol,
             clip_norm=o.clip_norm,
-            checkpoint=run.path / "optimizer.ckpt",
+            checkpoint=checkpoint,
             checkpoint_every=o.checkpoint_every,
             progress=True,
         )
@@ -224,6 +350,13 @@ def learn_stage(run: RunDir, problem: Problem, design: DesignProblem, formula: D
             "steps": res.steps,
             "stopped": res.stopped,
             "seconds": res.seconds,  # summed over the sessions of a resumed run
+            "finite": res.finite,  # false: no loss was finite, the "learned" gains are the start
+            "reason": res.reason,
+            "rejected": res.skipped,  # steps rejected for a non-finite loss (retried, halved)
+            "start_omega0": start.omega0,
+            "start_abscissa": start.abscissa,
+            "configured_abscissa": start.configured_abscissa,
+            "start_note": start.note,
         }
 
     return run.stage("optimize", compute)
@@ -278,19 +411,52 @@ def json_gains(c: DelayedPD) -> dict:
 
 
 def optimizer_summary(learned: dict) -> dict:
+    """metrics.json's ``optimizer``: steps, why it stopped, losses, whether any was finite, the
+    steps rejected for a non-finite loss and the start (its omega0, abscissa, and the note when
+    it was moved to a stable omega0). A stage of an older jaxdelay lacks the last ones."""
+    get = lambda k, default: learned[k] if k in learned else default  # noqa: E731
+    best = float(learned["best_loss"])
     return {
         "steps": int(learned["steps"]),
         "stopped": str(learned["stopped"]),
+        "reason": str(get("reason", "")),
         "seconds": float(learned["seconds"]),
         "initial_loss": float(learned["losses"][0]),
-        "best_loss": float(learned["best_loss"]),
+        "best_loss": best,
+        "finite": bool(get("finite", np.isfinite(best))),
+        "rejected_steps": int(get("rejected", 0)),
+        "start": {
+            "omega0": float(get("start_omega0", np.nan)),
+            "abscissa": float(get("start_abscissa", np.nan)),
+            "configured_abscissa": float(get("configured_abscissa", np.nan)),
+            "note": str(get("start_note", "")),
+        },
     }
 
 
 def training_finding(opt: dict, reference: str) -> str:
-    return (
+    """The optimisation in sentences: the start when it was moved, then the training; a run
+    without a finite loss says that it has no design."""
+    note = opt.get("start", {}).get("note", "")
+    moved = f"{note[:1].upper()}{note[1:]} " if note else ""
+    if not opt.get("finite", True):
+        return moved + (
+            f"Training on '{reference}' found no finite loss in {opt['steps']} adam steps: "
+            f"{opt.get('reason') or opt['stopped']}. The gains labelled '{LEARNED}' are the start "
+            "gains, unchanged: this run has no design (exit code 3)."
+        )
+    why = f": {opt['reason']}" if opt["stopped"] == "non_finite" and opt.get("reason") else ""
+    rejected = opt.get("rejected_steps", 0)
+    retried = (
+        f"; {rejected} step{'s' if rejected > 1 else ''} with a non-finite loss "
+        f"{'were' if rejected > 1 else 'was'} rejected and retried at half the length"
+        if rejected
+        else ""
+    )
+    return moved + (
         f"Training on '{reference}': loss {opt['initial_loss']:.4g} -> {opt['best_loss']:.4g} "
-        f"in {opt['steps']} adam steps ({opt['stopped']}, {opt['seconds']:.1f} s)."
+        f"in {opt['steps']} adam steps ({opt['stopped']}{why}, {opt['seconds']:.1f} s"
+        f"{retried})."
     )
 
 
@@ -317,9 +483,18 @@ def per_joint_table(caption, metrics_by_set: dict, joint_names) -> Table:
     return Table(caption, cols, rows)
 
 
-def loop_table(by_set: dict) -> Table:
+def loop_table(by_set: dict, robot: Robot | None = None) -> Table:
+    """Each gain set's loop-wide metrics; with ``robot``, the caption says what was linearised
+    and where (the robot, the delayed PD of each row, its equilibrium near q0)."""
+    q0 = "" if robot is None else ", ".join(f"{x:.4g}" for x in np.asarray(robot.q0, float))
+    where = (
+        ""
+        if robot is None
+        else f" of {robot.name} under each row's gains, at the loop's equilibrium near "
+        f"q0 = [{q0}] (the reference at t = 0)"
+    )
     return Table(
-        "Loop-wide stability of the linearised loop (spectral abscissa [1/s], Theorem 1)",
+        f"Loop-wide stability of the linearised loop{where} (spectral abscissa [1/s], Theorem 1)",
         ["gains", *LOOP_WIDE],
         [[s, *[float(m[k]) for k in LOOP_WIDE]] for s, m in by_set.items()],
     )
@@ -393,7 +568,8 @@ def sweep_summary(taus, sw: dict, tau_c: float) -> dict:
     }
 
 
-def sweep_finding(name: str, m: dict, num: int) -> str:
+def sweep_finding(name: str, m: dict, num: int, grid: tuple[float, float] | None = None) -> str:
+    """One gain set's sweep in a sentence; ``grid``: the swept delays' range [s]."""
     ok = num - m["failed_simulations"]
     if ok:
         ise = (
@@ -408,8 +584,21 @@ def sweep_finding(name: str, m: dict, num: int) -> str:
         if m["failed_simulations"]
         else "; no failed simulation"
     )
+    tc, first = m["critical_delay"], m["first_unstable_grid_delay"]
+    on = "" if grid is None else f" [{grid[0]:.4g}, {grid[1]:.4g}] s"
+    unstable = (
+        f"first unstable grid delay {first:.4g} s"
+        if np.isfinite(first)
+        else f"no unstable delay on the grid{on}"
+    )
+    critical = (
+        f"critical delay {tc:.4g} s"
+        if np.isfinite(tc)
+        else "stable at every delay (no critical delay)"
+        if tc == np.inf
+        else "no critical delay found"
+    )
     return (
-        f"{name}: critical delay {m['critical_delay']:.4g} s (first unstable grid delay "
-        f"{m['first_unstable_grid_delay']:.4g} s); {ise}; Theorem 1 horizon at most "
+        f"{name}: {critical} ({unstable}); {ise}; Theorem 1 horizon at most "
         f"{m['theorem1_horizon_max']:.3g} s{failed}."
     )

@@ -32,13 +32,14 @@ from jaxdelay.app.commands.common import (
     unflatten_by_name,
 )
 from jaxdelay.app.config import Config
-from jaxdelay.app.report import Report
+from jaxdelay.app.report import Report, delay_text, robot_preamble
 from jaxdelay.app.run_directory import RunDir, log, releasing
 from jaxdelay.control import DelayedPD
 from jaxdelay.design import DesignProblem
 from jaxdelay.design.sweep import critical_delays
 from jaxdelay.document import Section
 from jaxdelay.paper.fts_table import design_loops, fts_comparison
+from jaxdelay.paper.model_stability_section import gains_table
 from jaxdelay.paper.references import HORIZON
 
 
@@ -61,7 +62,13 @@ def compute(problem: Problem, run: RunDir) -> Computed:
     p, c = problem.config.problem, problem.config.compare
     train = problem.design(p.reference, max_delay=max(p.tau, c.sweep_tau_max))
     formula = problem.formula_gains()
-    learned = learn_stage(run, problem, train, formula)
+    # the start's stability check reads the compiled evaluation on the training reference
+    # (run below anyway) when it is one of compare.references
+    check = None
+    if p.reference in c.references:
+        ev = problem.design(p.reference, t1=HORIZON[p.reference], dt=p.eval_dt)
+        check = (ev, p.eval_dt)
+    learned = learn_stage(run, problem, train, formula, evaluation=check)
     gains = {FORMULA: formula, LEARNED: gains_of(learned)}
     evaluations = {}
     for ref in c.references:
@@ -147,16 +154,17 @@ def render(c: Computed, summary: dict, run: RunDir) -> tuple[Report, dict]:
                 first["ts"],
                 {s: m["q"] for s, m in d.items()},
                 robot.plant.chain.joint_types,
-                f"{ref} at tau = {p.tau} s",
+                f"{robot.name}: {ref} at tau = {p.tau} s",
                 fig_dir / f"response_{slug(ref)}.png",
                 reference=first["q_ref"],
+                joint_names=robot.joint_names,
             )  # fmt: skip
         )
     figs.append(
         plotting.curves(
             c.taus,
             {
-                f"{s} (tau_c {c.critical[s]:.3g} s)": c.sweeps[s]["tracking"].mean(axis=1)
+                f"{s} (tau_c {delay_text(c.critical[s], 3)})": c.sweeps[s]["tracking"].mean(axis=1)
                 for s in names
             },
             "tau [s]",
@@ -173,6 +181,15 @@ def render(c: Computed, summary: dict, run: RunDir) -> tuple[Report, dict]:
         training_finding(summary["optimizer"], trained)
         + step_check(c.problem.config, c.train, ev_by_ref.get(trained, {}).get(LEARNED), trained)
     )
+    sec.tables.append(
+        gains_table(
+            "Gains per joint, also in units of N_v C_E",
+            c.gains,
+            robot.joint_names,
+            robot.plant.motors.back_emf_gain(),
+            robot.plant.chain.joint_types,
+        )
+    )
     ratio = summary["tracking_ratio_learned_over_formula"]
     better = [r for r, v in ratio.items() if v < 1]
     sec.findings.append(
@@ -185,7 +202,7 @@ def render(c: Computed, summary: dict, run: RunDir) -> tuple[Report, dict]:
         "Stability of the linearised loop: spectral abscissa "
         + ", ".join(f"{s} {float(first_ref[s]['abscissa']):.3g} 1/s" for s in names)
         + "; critical delay "
-        + ", ".join(f"{s} {c.critical[s]:.4g} s" for s in names)
+        + ", ".join(f"{s} {delay_text(c.critical[s])}" for s in names)
         + "."
     )
     for ref, d in ev_by_ref.items():
@@ -196,14 +213,18 @@ def render(c: Computed, summary: dict, run: RunDir) -> tuple[Report, dict]:
                 robot.joint_names,
             )
         )
-    sec.tables.append(loop_table(first_ref))
+    sec.tables.append(loop_table(first_ref, robot))
     fts_tab, fts_fig, fts_notes, summary["fts"] = fts_comparison(
-        design_loops(c.train, c.gains), p.tau, "fts_growth.png", amplitude=robot.amplitude
+        design_loops(c.train, c.gains),
+        p.tau,
+        "fts_growth.png",
+        amplitude=robot.amplitude,
+        joint_names=None if robot.name == "paper" else robot.joint_names,
     )
     sec.tables.append(fts_tab)
     sec.findings += fts_notes
     sec.figures += [str(f.relative_to(run.path)) for f in figs] + [fts_fig]
-    report = Report("jaxdelay compare", summary=False)
+    report = Report("jaxdelay compare", summary=False, preamble=robot_preamble(robot, tau=p.tau))
     report.add(sec)
     arrays = {
         "tau": c.taus,

@@ -25,11 +25,12 @@ from jaxdelay.app.commands.common import (
     unflatten_by_name,
 )
 from jaxdelay.app.config import Config
-from jaxdelay.app.report import Report
+from jaxdelay.app.report import Report, robot_preamble
 from jaxdelay.app.run_directory import RunDir, releasing
 from jaxdelay.control import DelayedPD
 from jaxdelay.design import DesignProblem
-from jaxdelay.document import Section, Table
+from jaxdelay.document import Section
+from jaxdelay.paper.model_stability_section import gains_table
 
 TRAJECTORY = ("ts", "q", "q_ref")
 
@@ -50,7 +51,8 @@ def compute(problem: Problem, run: RunDir) -> Computed:
     p = problem.config.problem
     design = problem.design(p.reference)
     formula = problem.formula_gains()
-    learned = learn_stage(run, problem, design, formula)
+    # the start's stability check reads the evaluation's compiled program (run below anyway)
+    learned = learn_stage(run, problem, design, formula, evaluation=(design, p.eval_dt))
     sets = {FORMULA: formula, LEARNED: gains_of(learned)}
     ev = run.stage("evaluate", lambda: evaluate(design, sets, p.eval_dt))
     return Computed(problem, design, sets, learned, unflatten_by_name(ev, sets))
@@ -90,8 +92,9 @@ def render(c: Computed, summary: dict, run: RunDir) -> tuple[Report, dict]:
                         fig_dir / "loss.png", logy=True),
         plotting.joint_panels(ev["ts"], {s: m["q"] for s, m in c.metrics.items()},
                               robot.plant.chain.joint_types,
-                              f"{p.reference} response at tau = {p.tau} s",
-                              fig_dir / "response.png", reference=ev["q_ref"]),
+                              f"{robot.name}: {p.reference} response at tau = {p.tau} s",
+                              fig_dir / "response.png", reference=ev["q_ref"],
+                              joint_names=robot.joint_names),
     ]  # fmt: skip
     sec = Section("optimize", f"{robot.name}: learned vs eq. (19) gains at tau = {p.tau} s")
     sec.findings.append(
@@ -99,24 +102,22 @@ def render(c: Computed, summary: dict, run: RunDir) -> tuple[Report, dict]:
         + step_check(c.problem.config, c.design, c.metrics[LEARNED], p.reference)
     )
     sec.tables.append(
-        Table(
-            "Gains in units of N_v C_E (Kp: rad/s, Kv: 1)",
-            ["gains", "gain", *robot.joint_names],
-            [
-                [s, k, *[float(x) for x in v]]
-                for s, g in summary["gains_over_NvCE"].items()
-                for k, v in g.items()
-            ],
-        )  # fmt: skip
+        gains_table(
+            "Gains per joint, also in units of N_v C_E",
+            c.gains,
+            robot.joint_names,
+            robot.plant.motors.back_emf_gain(),
+            robot.plant.chain.joint_types,
+        )
     )
     sec.tables.append(
         per_joint_table(
             f"Per-joint metrics (evaluation step {p.eval_dt} s)", c.metrics, robot.joint_names
         )  # fmt: skip
     )
-    sec.tables.append(loop_table(c.metrics))
+    sec.tables.append(loop_table(c.metrics, robot))
     sec.figures += [str(f.relative_to(run.path)) for f in figs]
-    report = Report("jaxdelay optimize", summary=False)
+    report = Report("jaxdelay optimize", summary=False, preamble=robot_preamble(robot, tau=p.tau))
     report.add(sec)
     arrays = {
         "losses": losses,

@@ -7,7 +7,7 @@ from __future__ import annotations
 
 from jaxdelay.app.commands.common import Problem
 from jaxdelay.app.config import Config
-from jaxdelay.app.report import Report
+from jaxdelay.app.report import Report, robot_preamble
 from jaxdelay.io import check_output_dir
 from jaxdelay.paper.model_stability_section import CONTROLLERS, model_stability_section
 
@@ -20,6 +20,7 @@ def run(config: Config, out, controllers=None, n_taus: int = 48) -> Report:
             raise ValueError(f"--controller must be one of {list(CONTROLLERS)}; got {bad[0]}")
     problem = Problem.of(config)
     check_output_dir(out)
+    paper = problem.robot.name == "paper"
     section = model_stability_section(
         problem.robot.plant,
         problem.robot.q0,
@@ -29,10 +30,15 @@ def run(config: Config, out, controllers=None, n_taus: int = 48) -> Report:
         N=config.objective.N,
         amplitude=problem.robot.amplitude,
         omega0=config.problem.omega0,
-        # the paper's learned PD joins the FTS table on the paper's robot only
-        **({} if problem.robot.name == "paper" else {"learned_gains": None}),
+        # the paper's learned PD joins the FTS table, and its text cites the paper, on the
+        # paper's robot only
+        **({} if paper else {"learned_gains": None, "robot": problem.robot.name}),
+        joint_names=problem.robot.joint_names,
     )
-    report = Report(f"jaxdelay stability report ({problem.robot.name})")
+    report = Report(
+        f"jaxdelay stability report ({problem.robot.name})",
+        preamble=robot_preamble(problem.robot, tau=config.problem.tau),
+    )
     report.add(section)
     report.write(out)
     return report

@@ -24,12 +24,13 @@ from jaxdelay.app.commands.common import (
     sweep_summary,
 )
 from jaxdelay.app.config import Config
-from jaxdelay.app.report import Report
+from jaxdelay.app.report import Report, robot_preamble
 from jaxdelay.app.run_directory import RunDir, log, releasing
 from jaxdelay.control import DelayedPD
 from jaxdelay.design import parametrization_from_name
 from jaxdelay.design.sweep import critical_delays, gain_map, reoptimize_per_delay
 from jaxdelay.document import Section
+from jaxdelay.paper.model_stability_section import gains_table
 
 
 @dataclass(frozen=True, eq=False)
@@ -138,13 +139,24 @@ def render(c: Computed, summary: dict, run: RunDir) -> tuple[Report, dict]:
         for series, ylabel, title, name, logy, marks in curves
     ] + [
         plotting.gain_chart_plot(s.map_kp, s.map_kv, c.gain_map,
-                                 f"Spectral abscissa over (Kp, Kv) at tau = {p.tau} s",
+                                 f"{robot.name}: spectral abscissa over (Kp, Kv) at "
+                                 f"tau = {p.tau} s\n(every joint: Kp = kp N_v C_E, "
+                                 "Kv = kv N_v C_E)",
                                  fig_dir / "gain_map.png", xlabel="Kp / (N_v C_E) [rad/s]",
                                  ylabel="Kv / (N_v C_E)"),
     ]  # fmt: skip
     sec = Section("sweep", f"{robot.name}: delay sweep over {len(c.taus)} delays")
     for n, m in summary["gain_sets"].items():
-        sec.findings.append(sweep_finding(n, m, len(c.taus)))
+        sec.findings.append(sweep_finding(n, m, len(c.taus), (c.taus[0], c.taus[-1])))
+    sec.tables.append(
+        gains_table(
+            "Swept gains per joint, also in units of N_v C_E",
+            c.gains,
+            robot.joint_names,
+            robot.plant.motors.back_emf_gain(),
+            robot.plant.chain.joint_types,
+        )
+    )
     g = summary["gain_map"]
     sec.findings.append(
         f"(Kp, Kv) map at tau = {g['tau']} s: {g['stable_points']} of {g['points']} grid points "
@@ -186,7 +198,7 @@ def render(c: Computed, summary: dict, run: RunDir) -> tuple[Report, dict]:
             )
         )
     sec.figures += [str(f.relative_to(run.path)) for f in figs]
-    report = Report("jaxdelay sweep", summary=False)
+    report = Report("jaxdelay sweep", summary=False, preamble=robot_preamble(robot, tau=p.tau))
     report.add(sec)
     return report, arrays
 
