@@ -53,6 +53,7 @@ def test_adam_finds_the_grid_optimum_of_the_bandwidth(slide, kp_grid):
     np.testing.assert_allclose(res.best_loss, losses[i], rtol=2e-3)
 
 
+@pytest.mark.slow  # 14 s on the deprecated dict layer; the typed learn: test_design_problem
 def test_learning_reduces_tracking_loss_and_keeps_gains_positive(slide, kp_grid):
     design = _design(slide)
     res = learn_pd_gains(
@@ -100,6 +101,7 @@ def test_each_loss_term_gradient_matches_finite_differences(slide, weights):
         np.testing.assert_allclose(ad, fd, rtol=2e-4, atol=1e-9 * abs(float(design.loss(gains))))
 
 
+@pytest.mark.slow  # 23 s; the typed layer's metrics: test_design_problem
 def test_stability_metrics_match_their_definitions(slide):
     design = _design(slide, alpha=1.0, beta=3.0, t_final=0.0)
     gains = {"Kp": jnp.asarray([2.0]), "Kv": jnp.asarray([0.01])}

@@ -90,6 +90,7 @@ def test_delay_sweep_against_closed_form_critical_delay_and_one_at_a_time(proble
     assert sweep.trace_counts["delay_sweep"] == before
 
 
+@pytest.mark.slow  # 22 s; the default degree is checked against closed forms above
 def test_delay_sweep_at_a_smaller_chebyshev_degree(problem, plant):
     """N = 6 (a 14 x 14 generator instead of 50 x 50) resolves this loop's rightmost roots: the
     polished abscissa equals the problem's N = 24 one and the stability flags equal the
@@ -139,6 +140,7 @@ def test_minimize_scan_reaches_a_known_minimum():
     assert res.losses.shape == (300,) and int(res.skipped) == 0
 
 
+@pytest.mark.slow  # 29 s: one adam run per delay
 def test_reoptimised_bandwidth_falls_with_the_delay(problem, plant):
     """The optimum of a delayed loop's bandwidth decreases as the delay grows."""
     taus = [0.02, 0.08]
