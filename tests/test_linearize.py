@@ -171,6 +171,7 @@ def test_single_joint_decay_rate_matches_abscissa():
     assert slope == pytest.approx(sigma, rel=1e-3)
 
 
+@pytest.mark.slow  # 21 s; simulated growth against the abscissa: test_adaptive_stability
 def test_paper_pid_decay_rate_matches_abscissa():
     """The paper's robot under PID (simulation section's gains) at tau = 0.2 s, from a small
     offset, simulated on the nonlinear model with ROS2: the envelope of ||x - x_ref|| decays at
