@@ -36,6 +36,7 @@ from jaxdelay.document import Table
 from jaxdelay.io import DamagedFileError, read_npz
 from jaxdelay.loop.linearization import linearize
 from jaxdelay.optimize.adam import verify_checkpoint
+from jaxdelay.paper.model_stability_section import gains_table
 from jaxdelay.paper.references import HORIZON, paper_reference
 from jaxdelay.solver.memory import (
     MAX_FIXED_STEPS,
@@ -601,4 +602,16 @@ def sweep_finding(name: str, m: dict, num: int, grid: tuple[float, float] | None
     return (
         f"{name}: {critical} ({unstable}); {ise}; Theorem 1 horizon at most "
         f"{m['theorem1_horizon_max']:.3g} s{failed}."
+    )
+
+
+def robot_gains_table(title: str, gains, robot):
+    """The gains table of a command's report (:func:`gains_table`) for the robot at hand: its
+    joint names, types and back-EMF gains N_v C_E."""
+    return gains_table(
+        title,
+        gains,
+        robot.joint_names,
+        robot.plant.motors.back_emf_gain(),
+        robot.plant.chain.joint_types,
     )

@@ -25,6 +25,7 @@ from jaxdelay.app.commands.common import (
     loop_table,
     optimizer_summary,
     per_joint_table,
+    robot_gains_table,
     slug,
     step_check,
     sweep_summary,
@@ -39,7 +40,6 @@ from jaxdelay.design import DesignProblem
 from jaxdelay.design.sweep import critical_delays
 from jaxdelay.document import Section
 from jaxdelay.paper.fts_table import design_loops, fts_comparison
-from jaxdelay.paper.model_stability_section import gains_table
 from jaxdelay.paper.references import HORIZON
 
 
@@ -182,13 +182,7 @@ def render(c: Computed, summary: dict, run: RunDir) -> tuple[Report, dict]:
         + step_check(c.problem.config, c.train, ev_by_ref.get(trained, {}).get(LEARNED), trained)
     )
     sec.tables.append(
-        gains_table(
-            "Gains per joint, also in units of N_v C_E",
-            c.gains,
-            robot.joint_names,
-            robot.plant.motors.back_emf_gain(),
-            robot.plant.chain.joint_types,
-        )
+        robot_gains_table("Gains per joint, also in units of N_v C_E", c.gains, robot)
     )
     ratio = summary["tracking_ratio_learned_over_formula"]
     better = [r for r, v in ratio.items() if v < 1]

@@ -20,6 +20,7 @@ from jaxdelay.app.commands.common import (
     loop_table,
     optimizer_summary,
     per_joint_table,
+    robot_gains_table,
     step_check,
     training_finding,
     unflatten_by_name,
@@ -30,7 +31,6 @@ from jaxdelay.app.run_directory import RunDir, releasing
 from jaxdelay.control import DelayedPD
 from jaxdelay.design import DesignProblem
 from jaxdelay.document import Section
-from jaxdelay.paper.model_stability_section import gains_table
 
 TRAJECTORY = ("ts", "q", "q_ref")
 
@@ -102,13 +102,7 @@ def render(c: Computed, summary: dict, run: RunDir) -> tuple[Report, dict]:
         + step_check(c.problem.config, c.design, c.metrics[LEARNED], p.reference)
     )
     sec.tables.append(
-        gains_table(
-            "Gains per joint, also in units of N_v C_E",
-            c.gains,
-            robot.joint_names,
-            robot.plant.motors.back_emf_gain(),
-            robot.plant.chain.joint_types,
-        )
+        robot_gains_table("Gains per joint, also in units of N_v C_E", c.gains, robot)
     )
     sec.tables.append(
         per_joint_table(

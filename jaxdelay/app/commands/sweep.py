@@ -19,6 +19,7 @@ from jaxdelay.app.commands.common import (
     chunked_sweep,
     json_gains,
     learned_from,
+    robot_gains_table,
     slug,
     sweep_finding,
     sweep_summary,
@@ -30,7 +31,6 @@ from jaxdelay.control import DelayedPD
 from jaxdelay.design import parametrization_from_name
 from jaxdelay.design.sweep import critical_delays, gain_map, reoptimize_per_delay
 from jaxdelay.document import Section
-from jaxdelay.paper.model_stability_section import gains_table
 
 
 @dataclass(frozen=True, eq=False)
@@ -149,13 +149,7 @@ def render(c: Computed, summary: dict, run: RunDir) -> tuple[Report, dict]:
     for n, m in summary["gain_sets"].items():
         sec.findings.append(sweep_finding(n, m, len(c.taus), (c.taus[0], c.taus[-1])))
     sec.tables.append(
-        gains_table(
-            "Swept gains per joint, also in units of N_v C_E",
-            c.gains,
-            robot.joint_names,
-            robot.plant.motors.back_emf_gain(),
-            robot.plant.chain.joint_types,
-        )
+        robot_gains_table("Swept gains per joint, also in units of N_v C_E", c.gains, robot)
     )
     g = summary["gain_map"]
     sec.findings.append(
