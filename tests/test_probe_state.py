@@ -380,7 +380,9 @@ CLI = [
 def test_cli_failure_is_one_line_and_an_exit_code(tmp_path, capsys, monkeypatch, action, code,
                                                   pattern):  # fmt: skip
     if "/proc/self/mem" in str(pattern) and not Path("/proc/self/mem").is_file():
-        pytest.skip("no /proc/self/mem (a file that exists but cannot be read)")
+        # the unreadable-URDF case needs a file that exists but cannot be read, even by root:
+        # Linux's /proc/self/mem. Elsewhere (macOS) it is skipped; it runs wherever /proc exists
+        pytest.skip("needs Linux's /proc/self/mem (exists, unreadable even by root); runs on Linux")
     rc, err = action(tmp_path, capsys, monkeypatch)
     err = [line for line in err if not line.startswith(("optimising", "note:"))]
     assert rc == code, err
