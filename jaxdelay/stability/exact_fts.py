@@ -273,7 +273,7 @@ def worst_case_growth(
 @eqx.filter_jit
 def _sup_at(A0, A1, tau, ts, W, method):
     grid = sup_growth.growth_grid(A0, A1, tau, W, method)
-    return sup_growth.growth_at(A0, A1, tau, ts, W, grid, method)
+    return sup_growth.growth_at(tau, ts, grid, method)
 
 
 @eqx.filter_jit
@@ -526,14 +526,14 @@ def _fts_sup(A0, A1, tau, alpha, beta, W, t_final, t_max, method):
     log_g, k_cross, any_above, margin, k_max = _summary(ts, growth, level, t_max, t_final)
 
     def excess(t):
-        rows, step = sup_growth.row_growth_at(A0, A1, tau, t, W, grid, method)
+        rows, step = sup_growth.row_growth_at(tau, t, grid, method)
         return jnp.log(jnp.max(rows)) - level, (rows, step)
 
     horizon, t_worst, log_worst, (rows, step) = _horizon_and_worst(
         excess, ts, log_g, level, k_cross, any_above, k_max
     )
     row, phi_zero, s_nodes, phi_nodes = sup_growth.maximiser(
-        A0, A1, tau, jax.lax.stop_gradient(t_worst), W, grid, method, rows, step
+        tau, jax.lax.stop_gradient(t_worst), grid, method, rows, step
     )
     # with a traced tau the static segment count may fall short of t_max
     covered = method.segments * tau >= t_max * (1.0 - 1e-12)

@@ -241,6 +241,8 @@ def fundamental_matrix(
     T_end = jnp.real(jnp.einsum("i,giab->gab", jnp.asarray(last, ctype), nuD))
     last = jnp.asarray(last, ctype)
     P, m = widths.shape[0], nu.shape[0]
+    # nu_i D_i X(o) with a real X(o): two real products instead of one complex one
+    nuD_re, nuD_im = jnp.real(nuD), jnp.imag(nuD)
 
     def segment(carry, _):
         x0, previous = carry  # X at the segment start; the eigen-stages of the segment before
@@ -251,7 +253,11 @@ def fundamental_matrix(
             return T_end[g] @ x + forced_end[g], x
 
         x_end, starts = jax.lax.scan(interval, x0, jnp.arange(P))
-        eigen = jnp.einsum("giab,gbc->giac", nuD, starts.astype(ctype)) + forced
+        from_start = jax.lax.complex(
+            jnp.einsum("giab,gbc->giac", nuD_re, starts),
+            jnp.einsum("giab,gbc->giac", nuD_im, starts),
+        )
+        eigen = from_start + forced
         stages = _real_stages(eigen, s)
         out = None if reduce is None else reduce(starts, stages)
         return (x_end, eigen), (starts, stages, out)

@@ -106,68 +106,82 @@ def _roots(v: Array, s: int) -> Array:
 NOISE_LEVEL = 1e-13
 
 
-def _sign_changes(v: Array) -> Array:
-    """``(..., s)``: where consecutive node values (last axis) change sign, noise left out."""
-    lo, hi = v[..., :-1], v[..., 1:]
-    floor = NOISE_LEVEL * jax.lax.stop_gradient(jnp.max(jnp.abs(v)))
-    return (lo * hi < 0) & (jnp.maximum(jnp.abs(lo), jnp.abs(hi)) > floor)
+def _combine(M: np.ndarray, v: Array) -> list[Array]:
+    """``[sum_m M[q, m] v[m] for q]``, written out: elementwise, so that XLA fuses it with what
+    follows (a ``(s, s + 1)`` by ``(s + 1, N)`` dot runs ~10x slower on the CPU)."""
+    return [sum(float(M[q, m]) * v[m] for m in range(M.shape[1])) for q in range(M.shape[0])]
+
+
+def _compact(flag: Array, capacity: int) -> tuple[Array, Array]:
+    """Indices of the first ``capacity`` true entries of ``flag`` (``(N,)``; padded with 0) and
+    their count: a log-depth prefix sum and one scatter (``jnp.nonzero`` is ~7x slower here)."""
+    rank = jax.lax.associative_scan(jnp.add, flag.astype(jnp.int32))
+    slot = jnp.where(flag, rank - 1, capacity)
+    index = jnp.arange(flag.shape[0], dtype=jnp.int32)
+    picked = jnp.zeros(capacity, jnp.int32).at[slot].set(index, mode="drop")
+    return picked, rank[-1]
 
 
 def _abs_integrals(v: Array, s: int, capacity: int | None = None) -> tuple[Array, Array]:
-    """``int_0^1 |p|`` of the node polynomials ``v`` (``(N, s + 1)``: one per row): ``(N,)``,
-    and the count of sign changes beyond ``capacity`` (integrated as if without; 0 normally).
+    """``int_0^1 |p|`` of the node polynomials ``v`` (``(s + 1, N)``: one per column): ``(N,)``,
+    and the count of polynomials with a sign change beyond ``capacity`` (integrated as if
+    without; 0 normally).
 
     Without a sign change between two nodes the piece is ``|F(theta_{q+1}) - F(theta_q)|``;
     a piece with one is split at the root. ``capacity`` (for large ``N``): only that many
-    pieces with a sign change are gathered and split; ``None``: every piece is treated.
+    polynomials whose nodes take both signs are gathered and split; ``None``: every one is.
     """
     theta, C, Q = _polynomial_maps(s)
-    F = v @ jnp.asarray(Q.T, v.dtype)  # antiderivative at the nodes, (N, s + 1)
-    left, right = F[:, :-1], F[:, 1:]
-    base = jnp.sum(jnp.abs(right - left), axis=1)
-    lo, hi = v[:, :-1], v[:, 1:]
-    kink = _sign_changes(v)
+    base = sum(jnp.abs(d) for d in _combine(np.diff(Q, axis=0), v))  # |F(th_q+1) - F(th_q)|
+    # node-wise extremes, written out like _combine (a reduction over axis 0 is ~4x slower)
+    highest = functools.reduce(jnp.maximum, list(v))
+    lowest = functools.reduce(jnp.minimum, list(v))
+    floor = NOISE_LEVEL * jax.lax.stop_gradient(jnp.maximum(jnp.max(highest), -jnp.min(lowest)))
     theta = jnp.asarray(theta, v.dtype)
+    a, b = theta[:-1, None], theta[1:, None]
 
-    def split(coef, lo, hi, a, b, Fa, Fb):
-        """``|F(r) - F(a)| + |F(b) - F(r)| - |F(b) - F(a)|`` at the root ``r`` in ``[a, b]``."""
+    def split(v):
+        """``|F(r) - F(a)| + |F(b) - F(r)| - |F(b) - F(a)|`` at the root ``r`` of each piece
+        with a sign change in ``[a, b]``, summed over the pieces (``v``: ``(s + 1, M)``)."""
+        lo, hi = v[:-1], v[1:]
+        kink = (lo * hi < 0) & (jnp.maximum(jnp.abs(lo), jnp.abs(hi)) > floor)
+        coef = jnp.stack(_combine(C, v))[:, None, :]  # (s + 1, 1, M)
+        F = jnp.stack(_combine(Q, v))
         r = _secant_newton(coef, lo, hi, a, b)
-        powers = jnp.arange(1, s + 2, dtype=v.dtype).reshape((-1,) + (1,) * (coef.ndim - 1))
+        powers = jnp.arange(1, s + 2, dtype=v.dtype)[:, None, None]
         F_r = _horner(jnp.concatenate([jnp.zeros_like(coef[:1]), coef / powers]), r)
-        return jnp.abs(F_r - Fa) + jnp.abs(Fb - F_r) - jnp.abs(Fb - Fa)
+        extra = jnp.abs(F_r - F[:-1]) + jnp.abs(F[1:] - F_r) - jnp.abs(F[1:] - F[:-1])
+        return jnp.sum(jnp.where(kink, extra, 0.0), axis=0)
 
     if capacity is None:
-        coef = (v @ jnp.asarray(C.T, v.dtype)).T[:, :, None]  # (s + 1, N, 1)
-        extra = split(coef, lo, hi, theta[:-1], theta[1:], left, right)
-        return base + jnp.sum(jnp.where(kink, extra, 0.0), axis=1), jnp.asarray(0)
-    kink = kink.reshape(-1)
-    count = jnp.sum(kink)
-    (flat,) = jnp.nonzero(kink, size=capacity, fill_value=0)
-    valid = jnp.arange(capacity) < count
-    row, q = flat // s, flat % s
-    coef = (v[row] @ jnp.asarray(C.T, v.dtype)).T  # (s + 1, capacity)
-    extra = split(coef, lo[row, q], hi[row, q], theta[q], theta[q + 1], left[row, q], right[row, q])
-    return base.at[row].add(jnp.where(valid, extra, 0.0)), jnp.maximum(count - capacity, 0)
+        return base + split(v), jnp.asarray(0)
+    # a superset of the polynomials with a sign change beyond the floor: both signs present
+    both = (highest > floor) & (lowest < -floor)
+    picked, count = _compact(both, capacity)
+    extra = jnp.where(jnp.arange(capacity) < count, split(v[:, picked]), 0.0)
+    return base.at[picked].add(extra), jnp.maximum(count - capacity, 0)
 
 
 def _node_values(start: Array, stages: Array) -> Array:
-    """``(..., s + 1, n, n)``: the interval start, then its stages."""
-    return jnp.concatenate([start[..., None, :, :], stages], axis=-3)
+    """``(s + 1, ..., n, n)``, node-major: the interval starts ``(..., n, n)``, then the stages
+    ``(..., s, n, n)``."""
+    return jnp.concatenate([start[None], jnp.moveaxis(stages, -3, 0)])
 
 
 def _sum_rows(Y: Array, widths: Array, s: int, capacity: int | None = None):
-    """``int sum_j |Y_ij|`` over intervals: ``Y`` ``(B, s + 1, n, n)`` at the nodes, ``widths``
+    """``int sum_j |Y_ij|`` over intervals: ``Y`` ``(s + 1, B, n, n)`` at the nodes, ``widths``
     ``(B,)``; returns ``(B, n)`` and the unresolved sign changes (``capacity``: default all)."""
-    batch, n = Y.shape[0], Y.shape[-1]
-    flat = jnp.moveaxis(Y, 1, -1).reshape(-1, s + 1)  # rows (b, i, j)
-    per_entry, dropped = _abs_integrals(flat, s, capacity)
+    _, batch, n, _ = Y.shape
+    per_entry, dropped = _abs_integrals(Y.reshape(s + 1, -1), s, capacity)
     return jnp.sum(per_entry.reshape(batch, n, n), axis=-1) * widths[:, None], dropped
 
 
 class SupGrid(eqx.Module):
     """``G`` on the mesh grid (``ts``, ``growth``: ``(K P + 1,)``; ``rows``: ``(K P + 1, n)``),
-    with the fundamental matrix and the interval integrals (``(K, P, n)``) it came from, and the
-    count of sign changes left unsplit (beyond the per-segment capacity; 0 normally)."""
+    with what it came from: the fundamental matrix ``fm`` of the **scaled** system ``W X W^-1``
+    (``A0 = W A0 W^-1``, ``A1 = W A1 W^-1`` here, so that ``|.|_W`` is the max norm), the
+    interval integrals (``(K, P, n)``), ``W^-1``, and the count of sign changes left unsplit
+    (beyond the per-segment capacity; 0 normally)."""
 
     ts: Array
     growth: Array
@@ -175,17 +189,14 @@ class SupGrid(eqx.Module):
     fm: FundamentalMatrix
     interval_integrals: Array
     unresolved_kinks: Array
+    A0: Array
+    A1: Array
+    W_inv: Array
 
 
-#: sign changes split per segment, as a fraction of its sub-intervals x entries
-KINK_CAPACITY = 1 / 8
-
-
-def _kernels(A1, W):
-    """``(W^-1, B = A1 W^-1)`` and ``Y = W X B`` as a function of ``X`` (``(..., n, n)``)."""
-    W_inv = jnp.linalg.inv(W)
-    B = A1 @ W_inv
-    return W_inv, lambda X: jnp.einsum("ab,...bc->...ac", W, X @ B)
+#: polynomials with a sign change split per segment, as a fraction of its intervals x entries
+#: (the paper loops have 0.4 %)
+KINK_CAPACITY = 1 / 16
 
 
 def growth_grid(A0, A1, tau, W, method: RadauSteps) -> SupGrid:
@@ -193,17 +204,20 @@ def growth_grid(A0, A1, tau, W, method: RadauSteps) -> SupGrid:
 
     The grid is every interval start ``k tau + o_g`` and the end ``K tau`` (flattened: ``(K P +
     1,)``). Each segment is reduced to its rows (point values and interval integrals) inside
-    the collocation loop.
+    the collocation loop. ``X`` is computed for the scaled system ``W X W^-1`` (eq. (21) with
+    ``W A0 W^-1``, ``W A1 W^-1``), whose point term is ``sum_j |X_ij|`` and whose kernel is
+    ``X A1``: one product per node.
     """
     s, n = method.stages, A0.shape[0]
-    W_inv, kernel = _kernels(A1, W)
+    W_inv = jnp.linalg.inv(W)
+    A0, A1 = W @ A0 @ W_inv, W @ A1 @ W_inv
     widths = jnp.asarray(method.widths(), A0.dtype) * tau
     P = widths.shape[0]
-    capacity = max(64, int(P * s * n * n * KINK_CAPACITY))
+    capacity = max(64, int(P * n * n * KINK_CAPACITY))
 
     def reduce(start, stages):
-        point = jnp.sum(jnp.abs(W @ start @ W_inv), axis=-1)  # (P, n)
-        I, dropped = _sum_rows(kernel(_node_values(start, stages)), widths, s, capacity)
+        point = jnp.sum(jnp.abs(start), axis=-1)  # (P, n)
+        I, dropped = _sum_rows(_node_values(start, stages) @ A1, widths, s, capacity)
         return point, I, dropped
 
     fm, (point, I, dropped) = fundamental_matrix(A0, A1, tau, method, reduce)
@@ -211,11 +225,11 @@ def growth_grid(A0, A1, tau, W, method: RadauSteps) -> SupGrid:
     remaining = jnp.cumsum(I[:, ::-1], axis=1)[:, ::-1]  # [k tau + o_g, (k + 1) tau)
     previous = jnp.concatenate([jnp.zeros_like(remaining[:1]), remaining[:-1]])
     K = fm.start.shape[0]
-    end = jnp.sum(jnp.abs(W @ fm.end @ W_inv), axis=-1) + remaining[-1, 0]
+    end = jnp.sum(jnp.abs(fm.end), axis=-1) + remaining[-1, 0]
     rows = jnp.concatenate([(point + own + previous).reshape(-1, n), end[None]])
     ts = jnp.arange(K, dtype=A0.dtype)[:, None] * tau + fm.offsets[None, :]
     ts = jnp.append(ts.reshape(-1), K * tau)
-    return SupGrid(ts, jnp.max(rows, axis=-1), rows, fm, I, jnp.sum(dropped))
+    return SupGrid(ts, jnp.max(rows, axis=-1), rows, fm, I, jnp.sum(dropped), A0, A1, W_inv)
 
 
 def _locate(t, tau, fm: FundamentalMatrix, K: int):
@@ -228,16 +242,15 @@ def _locate(t, tau, fm: FundamentalMatrix, K: int):
     return k, g, o - fm.offsets[g]
 
 
-def row_growth_at(A0, A1, tau, t, W, grid: SupGrid, method: RadauSteps):
+def row_growth_at(tau, t, grid: SupGrid, method: RadauSteps):
     """Per-row growth ``g_i(t)`` (``(n,)``; ``G = max_i g_i``) at one time ``0 <= t <= K tau``,
-    with the :class:`PartialStep` it took."""
+    with the :class:`PartialStep` (of the scaled system) it took."""
     s, K = method.stages, method.segments
-    fm = grid.fm
-    W_inv, kernel = _kernels(A1, W)
+    fm, A1 = grid.fm, grid.A1
     k, g, delta = _locate(t, tau, fm, K)
-    step = partial_step(A0, A1, fm, g, delta, s)
+    step = partial_step(grid.A0, A1, fm, g, delta, s)
     partial, _ = _sum_rows(
-        kernel(_node_values(step.start, step.stages)), delta * jnp.ones(K, A0.dtype), s
+        _node_values(step.start, step.stages) @ A1, delta * jnp.ones(K, A1.dtype), s
     )
     I = grid.interval_integrals
     P = fm.offsets.shape[0]
@@ -245,22 +258,22 @@ def row_growth_at(A0, A1, tau, t, W, grid: SupGrid, method: RadauSteps):
     own = jnp.sum(jnp.where(before, I[k], 0.0), axis=0) + partial[k]
     km1 = jnp.maximum(k - 1, 0)
     prev = jnp.sum(jnp.where(~before, I[km1], 0.0), axis=0) - partial[km1]
-    point = jnp.sum(jnp.abs(W @ step.stages[k, -1] @ W_inv), axis=-1)
+    point = jnp.sum(jnp.abs(step.stages[k, -1]), axis=-1)
     return point + own + jnp.where(k > 0, prev, 0.0), step
 
 
-def growth_at(A0, A1, tau, ts, W, grid: SupGrid, method: RadauSteps) -> Array:
+def growth_at(tau, ts, grid: SupGrid, method: RadauSteps) -> Array:
     """``G`` at times ``ts`` (``(T,)``); NaN at times the segments do not reach."""
     K = method.segments
 
     def one(t):
-        rows, _ = row_growth_at(A0, A1, tau, t, W, grid, method)
+        rows, _ = row_growth_at(tau, t, grid, method)
         return jnp.where((t >= 0) & (t <= K * tau * (1 + 1e-12)), jnp.max(rows), jnp.nan)
 
-    return jax.vmap(one)(jnp.asarray(ts, A0.dtype))
+    return jax.vmap(one)(jnp.asarray(ts, grid.A1.dtype))
 
 
-def maximiser(A0, A1, tau, t, W, grid: SupGrid, method: RadauSteps, rows, step):
+def maximiser(tau, t, grid: SupGrid, method: RadauSteps, rows, step):
     """``(row i*, phi(0), s_nodes, phi_nodes)`` of the worst initial function at time ``t``
     (``rows``, ``step``: :func:`row_growth_at` there).
 
@@ -270,16 +283,15 @@ def maximiser(A0, A1, tau, t, W, grid: SupGrid, method: RadauSteps, rows, step):
     tau < 0`` (``X = 0`` there, any value is as good).
     """
     s, K = method.stages, method.segments
-    fm = grid.fm
-    n = A0.shape[0]
-    W_inv, kernel = _kernels(A1, W)
+    fm, A1, W_inv = grid.fm, grid.A1, grid.W_inv
+    n = A1.shape[0]
     rows, step = jax.lax.stop_gradient((rows, step))
     row = jnp.argmax(rows)
     k, g, delta = _locate(t, tau, fm, K)
-    phi_zero = W_inv @ jnp.sign((W @ step.stages[k, -1] @ W_inv)[row])
+    phi_zero = W_inv @ jnp.sign(step.stages[k, -1][row])
 
     theta, _, _ = _polynomial_maps(s)
-    theta = jnp.asarray(theta, A0.dtype)
+    theta = jnp.asarray(theta, A1.dtype)
     P = fm.offsets.shape[0]
     km1 = jnp.maximum(k - 1, 0)
     # pieces in u (the kernel's time) ascending: segment k - 1 (all intervals), segment k (all),
@@ -288,10 +300,11 @@ def maximiser(A0, A1, tau, t, W, grid: SupGrid, method: RadauSteps, rows, step):
         [
             _node_values(fm.start[km1], fm.stages[km1]),
             _node_values(fm.start[k], fm.stages[k]),
-            _node_values(step.start[k], step.stages[k])[None],
-        ]
-    )  # (2P + 1, s + 1, n, n)
-    y = kernel(vals)[..., row, :]  # (2P + 1, s + 1, n)
+            _node_values(step.start[k], step.stages[k])[:, None],
+        ],
+        axis=1,
+    )  # (s + 1, 2P + 1, n, n)
+    y = jnp.moveaxis((vals @ A1)[..., row, :], 0, 1)  # (2P + 1, s + 1, n)
     starts = jnp.concatenate(
         [km1 * tau + fm.offsets, k * tau + fm.offsets, (k * tau + fm.offsets[g])[None]]
     )
