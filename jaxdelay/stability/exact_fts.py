@@ -314,9 +314,10 @@ class FTSResult(eqx.Module):
             argmax of ``G`` on ``[0, t_final]``.
         growth_worst: ``G(t_worst)``.
         worst_row: sup norm: the state ``i*`` whose bound is reached first; M2: -1.
-        unresolved_kinks: sup norm: sign changes of the kernel left unsplit because a segment
-            held more than its capacity (:data:`jaxdelay.stability.sup_growth.KINK_CAPACITY`);
-            0 normally, and :func:`fts` warns otherwise. M2: 0.
+        unresolved_kinks: sup norm: kernel entries on mesh intervals whose sign changes were
+            left unsplit because a segment held more than its capacity
+            (:data:`jaxdelay.stability.sup_growth.KINK_CAPACITY`); 0 normally, and :func:`fts`
+            warns otherwise. M2: 0.
         phi_zero: ``(n,)`` the maximising initial function's value ``phi(0)``.
         phi_nodes: ``(P, n)`` its history on ``[-tau, 0)`` at the times ``s_nodes`` (``(P,)``,
             ascending; a repeated time is a jump: interpolate linearly between the nodes).
@@ -436,9 +437,9 @@ def fts(
         kinks = concrete_value(result.unresolved_kinks)
         if kinks is not None and np.any(kinks > 0):
             warnings.warn(
-                f"fts: {int(np.max(kinks))} sign changes of the kernel were integrated without "
-                "splitting (more than a segment's capacity): G may be off by the dense output's "
-                "error on those intervals; raise RadauSteps.steps_per_delay",
+                f"fts: {int(np.max(kinks))} kernel entries with sign changes were integrated "
+                "without splitting (more than a segment's capacity): G may be off by the dense "
+                "output's error on those intervals; raise RadauSteps.steps_per_delay",
                 stacklevel=2,
             )
         return result

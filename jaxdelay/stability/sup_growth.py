@@ -14,17 +14,20 @@ sign((W X(t) W^{-1})_{i*,:})`` and the bang-bang history ``phi(s) = W^{-1} sign(
 tau) A1 W^{-1})_{i*,:})``; bounded, so the supremum over continuous histories is the same
 (approach it by smoothing the switches).
 
-**Computation.** ``X`` from :mod:`jaxdelay.stability.fundamental_collocation` (Radau IIA on the
-graded mesh, linear in the horizon). On each mesh interval every entry of ``Y = W X A1 W^{-1}``
-is the collocation polynomial of degree ``s`` through the interval start and the ``s`` stages.
+**Computation.** ``X~ = W X W^-1``, the fundamental matrix of the scaled system ``(W A0 W^-1,
+W A1 W^-1)``, from :mod:`jaxdelay.stability.fundamental_collocation` (Radau IIA on the graded
+mesh, linear in the horizon): then the point term is ``sum_j |X~_ij|`` and the kernel
+``Y = X~ W A1 W^-1``, one product per node. On each mesh interval every entry of ``Y`` is the
+collocation polynomial of degree ``s`` through the interval start and the ``s`` stages.
 ``int |Y_ij|`` is the integral of ``|p|`` split at the roots of ``p``: a sign change between two
 nodes marks a root, found by Newton from the secant (3 steps; the roots carry no gradient, since
 ``d/dr int |p| = 0`` there). Without a kink this is the Radau quadrature of ``Y`` (order
 ``2 s - 1``); kinks cost the dense output's order ``s + 1`` on their own interval only. Windows
 are sums of interval integrals, no differences of running totals, so a decaying loop loses no
-digits. ``G`` at any ``t`` (:func:`growth_at`) takes one collocation step from the interval
-start holding ``t`` on every segment (:func:`~jaxdelay.stability.fundamental_collocation.
-partial_step`), at the mesh's accuracy.
+digits. Only the polynomials whose node values take both signs (0.4 % of them on the paper
+loops) are gathered, by a prefix sum, and split. ``G`` at any ``t`` (:func:`growth_at`) takes
+one collocation step from the interval start holding ``t`` on every segment
+(:func:`~jaxdelay.stability.fundamental_collocation.partial_step`), at the mesh's accuracy.
 """
 
 from __future__ import annotations
