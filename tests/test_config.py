@@ -101,7 +101,7 @@ def test_objective_weights_map_to_typed_terms():
     from jaxdelay.design import AbstractTerm
 
     weights = {"tracking": 0.5, "effort": 0.1, "voltage": 0.2, "abscissa": 3.0, "theorem1": 0.0,
-               "fts": 0.0}  # fmt: skip
+               "fts": 0.0, "delay_margin": 0.0}  # fmt: skip
     config = resolve(None, [("objective", k, v) for k, v in weights.items()])
     terms = Problem.of(config).design("step").terms
     assert all(isinstance(t, AbstractTerm) for t in terms)

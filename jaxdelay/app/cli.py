@@ -61,8 +61,9 @@ def _design_run(args) -> int:
     metrics = COMMANDS[args.command].run(config, args.out, restart=args.restart, force=args.force)
     print(f"wrote {args.out}/report.md, metrics.json, arrays.npz and figures/")
     if args.command == "compare":
+        base = metrics.get("controller", {}).get("baseline", "eq. (19)")
         for ref, r in metrics["tracking_ratio_learned_over_formula"].items():
-            print(f"  {ref}: tracking error learned / eq. (19) = {r:.3g}")
+            print(f"  {ref}: tracking error learned / {base} = {r:.3g}")
     opt = metrics.get("optimizer", {})
     if not opt.get("finite", True):  # written and reported, but not a design: say so, exit 3
         print(
@@ -88,24 +89,28 @@ _SHORTCUTS = {
 
 _DESIGN_HELP = {
     "optimize": (
-        "learn Kp, Kv by gradient descent through the delayed loop",
-        "Learn the delayed PD gains Kp, Kv (eq. 18) of the configured robot ([robot]: the paper's "
+        "learn the gains by gradient descent through the delayed loop",
+        "Learn the gains of the [controller] law (default the delayed PD's Kp, Kv, eq. 18; or "
+        "the PID's, the computed torque's) of the configured robot ([robot]: the paper's "
         "by default, or a URDF with its motors) at problem.tau by adam "
-        "through the simulated loop (loss: [objective] weights), starting from the eq. (19) "
-        "gains, and compare both gain sets on every metric. Resumes from DIR/optimizer.ckpt.",
+        "through the simulated loop (loss: [objective] weights), starting from the formula "
+        "gains (eq. (19) for the PD) or [gains], and compare both gain sets on every metric, "
+        "critical delay and delay margin included. Resumes from DIR/optimizer.ckpt.",
     ),
     "sweep": (
         "vmapped sweep over delays: tracking, spectral abscissa, Theorem 1, critical delay",
-        "Evaluate the eq. (19) gains (and sweep.learned's) at sweep.num delays in one jitted, "
+        "Evaluate the [controller] law's formula gains (eq. (19) for the PD) or [gains] (and "
+        "sweep.learned's) at sweep.num delays in one jitted, "
         "vmapped call sharded over all devices: tracking error, spectral abscissa, stability, "
         "Theorem-1 horizon; critical delays; a (Kp, Kv) stability map; optionally gains "
         "re-optimised at sweep.reoptimize delays in one vmapped optimisation.",
     ),
     "compare": (
-        "learned vs eq. (19) gains on trained and untrained references and over delays",
-        "Learn the gains at problem.tau on problem.reference, then compare them with the eq. "
-        "(19) gains on every metric (per joint), on each of compare.references, and over a "
-        "delay sweep with critical delays.",
+        "learned vs formula (or given) gains on trained and untrained references and over delays",
+        "Learn the gains of the [controller] law at problem.tau on problem.reference, then "
+        "compare them with the formula gains (eq. (19) for the PD) or [gains] on every metric "
+        "(per joint), on each of compare.references, and over a delay sweep with critical "
+        "delays.",
     ),
 }
 
@@ -184,10 +189,11 @@ def build_parser() -> argparse.ArgumentParser:
         help="linearise the configured robot under a controller and analyse eq. (21)",
         description="Linearise the configured robot ([robot] of --config: the paper's, Tables "
         "1-2, by default, or a URDF with its motors; at rest on q0) under the delayed "
-        "PD with eq. (19) gains, the PID or the delayed computed torque (eqs. 12-13 by "
-        "autodiff); report the spectral abscissa and rightmost roots at TAU, the critical "
-        "delay, Theorem 1 and a tau chart. Writes DIR/report.md, DIR/report.json and "
-        "DIR/figures/.",
+        "PD with eq. (19) gains, the PID or the delayed computed torque, each with the "
+        "gravity term, bandwidth and saturation of [controller], or under the [gains] of "
+        "controller.kind (eqs. 12-13 by autodiff); report the spectral abscissa and "
+        "rightmost roots at TAU, the critical delay, Theorem 1 and a tau chart. Writes "
+        "DIR/report.md, DIR/report.json and DIR/figures/.",
     )
     stab.add_argument(
         "--out", default="results", metavar="DIR", help="output directory (default: results)"
@@ -200,7 +206,8 @@ def build_parser() -> argparse.ArgumentParser:
         "--controller",
         default=None,
         metavar="NAME",
-        help="pd, pid or computed-torque (default: all three)",
+        help="pd, pid or computed-torque (default: all three, each built from [controller]; "
+        "with [gains]: controller.kind alone)",
     )
     stab.add_argument(
         "--n-taus",

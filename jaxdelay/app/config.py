@@ -2,7 +2,8 @@
 
 A configuration is a :class:`Config` of frozen dataclasses, one per TOML section
 (:class:`RobotConfig` with its :class:`MotorsConfig`, :class:`ProblemConfig`,
-:class:`ObjectiveConfig`, :class:`OptimizeConfig`, :class:`SweepConfig`, :class:`CompareConfig`).
+:class:`ControllerConfig`, :class:`GainsConfig`, :class:`ObjectiveConfig`, :class:`OptimizeConfig`,
+:class:`SweepConfig`, :class:`CompareConfig`).
 Each field's type annotation is its type; its ``metadata`` holds a one-line meaning and the
 allowed range (``lo``/``hi`` inclusive, ``below``: exclusive, ``positive``: > 0, ``choices``;
 for a list ``length`` and ``norm_hi``). Every number is finite, and every one that could hang a
@@ -32,6 +33,7 @@ import tomli_w
 from jaxdelay.design import (
     PARAMETRIZATIONS,
     AbscissaHinge,
+    DelayMargin,
     DesignProblem,
     Effort,
     FTSMargin,
@@ -40,14 +42,19 @@ from jaxdelay.design import (
     learn_scan,
 )
 from jaxdelay.optimize import minimize
+from jaxdelay.paper.controllers import paper_pid
 
 __all__ = [
     "MOTOR_KEYS",
     "PRESETS",
     "REFERENCES",
+    "CONTROLLER_KINDS",
+    "GRAVITY_SOURCES",
     "CompareConfig",
     "Config",
     "ConfigError",
+    "ControllerConfig",
+    "GainsConfig",
     "MotorsConfig",
     "ObjectiveConfig",
     "OptimizeConfig",
@@ -65,6 +72,13 @@ REFERENCES = ("step", "sinusoid", "cartesian", "step-reversed", "sinusoid-fast")
 PRESETS = ("paper",)
 #: the DC-motor parameters of ``[robot.motors]`` (:class:`jaxdelay.DCMotors`)
 MOTOR_KEYS = ("R_R", "J_M", "N_v", "C_M", "C_E", "N_m", "F")
+#: ``controller.kind``: the delayed PD (eq. 18), the PID, the delayed computed torque (eqs. 17+20)
+CONTROLLER_KINDS = ("pd", "pid", "computed_torque")
+#: ``controller.gravity``: where the gravity term is evaluated (``jaxdelay.control.GravitySource``)
+GRAVITY_SOURCES = ("default", "none", "reference", "delayed")
+#: the gains of each controller kind (``[gains]`` keys, the controllers' field names)
+CONTROLLER_GAINS = {"pd": ("Kp", "Kv"), "pid": ("Kp", "Ki", "Kv"),
+                    "computed_torque": ("Kp", "Kv")}  # fmt: skip
 
 #: fewest simulation steps a horizon may be cut into (problem.dt, problem.eval_dt, sweep.dt)
 MIN_STEPS = 10
@@ -85,6 +99,8 @@ JOINT_MAX = 1e3
 GRAVITY_MAX = 1e3
 #: largest voltage [V] of the effort and voltage terms
 VOLTAGE_MAX = 1e6
+#: largest gain of [gains] (V/rad and 1/s^2 alike; the paper's eq. (19) Kp is about 1e3 V/rad)
+GAIN_MAX = 1e9
 
 
 class ConfigError(ValueError):
@@ -179,6 +195,60 @@ class ProblemConfig:
 
 
 @dataclass(frozen=True)
+class ControllerConfig:
+    """``[controller]``: the feedback law every command designs or analyses, built by
+    ``jaxdelay.app.commands.common.Problem.controller`` from the library's classes and formula
+    gains (:class:`jaxdelay.control.DelayedPD` with eq. (19),
+    :class:`~jaxdelay.control.DelayedPID` with :func:`jaxdelay.paper.controllers.paper_pid`,
+    :class:`~jaxdelay.control.DelayedComputedTorque` with
+    :func:`jaxdelay.paper.controllers.paper_computed_torque`), or from ``[gains]``."""
+
+    kind: str = _key(
+        "pd", "the law: 'pd' (delayed PD on voltages, eq. 18; formula gains eq. (19) at "
+        "problem.omega0), 'pid' (PID on voltages with back-calculation anti-windup; formula "
+        "Kp = bandwidth N_v C_E, Ki = bandwidth Kp / 4, Kv = 0), 'computed_torque' (delayed "
+        "computed torque of eqs. 17+20 with the exact model; formula Kp = bandwidth^2, "
+        "Kv = 2 bandwidth)", choices=CONTROLLER_KINDS,
+    )  # fmt: skip
+    gravity: str = _key(
+        "default", "gravity term U_g = -d2 g(q) / b2 from the controller's (exact) model of the "
+        "plant (jaxdelay.control.GravitySource): 'none' (no gravity term: the pd settles short "
+        "of the reference, by e with Kp e = U_g; the pid's integrator removes the offset "
+        "slowly), 'reference' (feed-forward U_g(q_r(t)), no delay in it), 'delayed' (from the "
+        "delayed measurement, U_g(q(t - tau))); 'default': 'none' for pd and pid, 'delayed' "
+        "for computed_torque (eq. 17's G^(q(t - tau)))", choices=GRAVITY_SOURCES,
+    )  # fmt: skip
+    bandwidth: float = _key(
+        _default_of(paper_pid, "bandwidth"), "bandwidth lambda [rad/s] of the pid and "
+        "computed_torque formula gains (without delay); the optimiser's start moves to a lower "
+        "one when it is unstable at problem.tau", positive=True, hi=1e6,
+    )  # fmt: skip
+    saturate: bool = _key(
+        False, "clip the controller's voltages at objective.u_max (the controllers' u_max; false: "
+        "no saturation, objective.voltage only penalises the excess)",
+    )  # fmt: skip
+
+
+@dataclass(frozen=True)
+class GainsConfig:
+    """``[gains]``: the user's own gains of the ``controller.kind`` law, each a number (every
+    joint), a list (one per joint) or a table ``joint name -> number``. Given, they replace the
+    formula gains: ``stability`` analyses them, ``optimize`` and ``compare`` start from them
+    (and compare against them), ``sweep`` sweeps them. Empty: the formula gains."""
+
+    Kp: PerJoint = _key((), "proportional gain: V/rad (V/m on a prismatic joint) for pd and "
+                        "pid, 1/s^2 for computed_torque", lo=0.0, hi=GAIN_MAX)  # fmt: skip
+    Kv: PerJoint = _key((), "velocity gain: V s/rad (V s/m) for pd and pid, 1/s for "
+                        "computed_torque", lo=0.0, hi=GAIN_MAX)  # fmt: skip
+    Ki: PerJoint = _key((), "integral gain of the pid: V/(rad s) (V/(m s))", lo=0.0,
+                        hi=GAIN_MAX)  # fmt: skip
+
+    def given(self) -> dict:
+        """``{gain: value}`` of the gains given (empty: the formula's)."""
+        return {k: getattr(self, k) for k in ("Kp", "Ki", "Kv") if getattr(self, k) != ()}
+
+
+@dataclass(frozen=True)
 class ObjectiveConfig:
     """``[objective]``: the weight of each loss term and the terms' settings; each weight key
     maps to one typed term of :mod:`jaxdelay.design` (``jaxdelay.app.commands.common.TERMS``)
@@ -210,8 +280,11 @@ class ObjectiveConfig:
         _default_of(Effort, "u_scale"), "voltage scale of the effort term [V]", positive=True,
         hi=VOLTAGE_MAX,
     )  # fmt: skip
-    u_max: float = _key(_default_of(VoltageExcess, "u_max"), "voltage limit [V]", positive=True,
-                        hi=VOLTAGE_MAX)  # fmt: skip
+    u_max: PerJoint = _key(
+        _default_of(VoltageExcess, "u_max"), "voltage limit [V]: a number (every joint), one "
+        "per joint or a table joint = limit; the voltage term's limit, and the controller's "
+        "saturation with controller.saturate", positive=True, hi=VOLTAGE_MAX,
+    )  # fmt: skip
     alpha: float = _key(
         _default_of(Theorem1Margin, "alpha"), "Theorem 1 and FTS: bound on the initial function "
         "(Theorem 1 and fts_norm = 'm2': its squared norm)", positive=True, hi=WEIGHT_MAX,
@@ -223,6 +296,15 @@ class ObjectiveConfig:
     t_final: float = _key(
         _default_of(Theorem1Margin, "t_final"), "Theorem 1: time of the margin [s]", lo=0.0,
         hi=1e6,
+    )  # fmt: skip
+    delay_margin: float = _key(
+        0.0, "weight of the delay-margin hinge: the critical delay of the learned loop at least "
+        "(1 + delay_margin_target) problem.tau (0: off, as before this term)", lo=0.0,
+        hi=WEIGHT_MAX,
+    )  # fmt: skip
+    delay_margin_target: float = _key(
+        _default_of(DelayMargin, "margin"), "delay margin m the delay_margin term asks for: "
+        "critical delay >= (1 + m) problem.tau", lo=0.0, hi=100.0,
     )  # fmt: skip
     abscissa_target: float = _key(
         _default_of(AbscissaHinge, "target"), "decay rate the abscissa term asks for [1/s]",
@@ -264,7 +346,9 @@ class OptimizeConfig:
         _default_of(minimize, "checkpoint_every"), "steps between optimizer.ckpt checkpoints", lo=1,
         hi=COUNT_MAX,
     )  # fmt: skip
-    td_init: float = _key(0.1, "initial derivative time Kv / Kp [s]", positive=True, hi=1e3)
+    td_init: float = _key(0.1, "initial derivative time Kv / Kp [s] of the pd and pid start "
+                          "(their formula Kv is 0; not with [gains], nor for computed_torque)",
+                          positive=True, hi=1e3)  # fmt: skip
     parametrization: str = _key(
         PARAMETRIZATIONS[0],  # the name of learn's default, DerivativeTime
         "optimised variables: log(Kp, Kv/Kp) or log(Kp, Kv)",
@@ -309,6 +393,8 @@ class Config:
 
     robot: RobotConfig = field(default_factory=RobotConfig)
     problem: ProblemConfig = field(default_factory=ProblemConfig)
+    controller: ControllerConfig = field(default_factory=ControllerConfig)
+    gains: GainsConfig = field(default_factory=GainsConfig)
     objective: ObjectiveConfig = field(default_factory=ObjectiveConfig)
     optimize: OptimizeConfig = field(default_factory=OptimizeConfig)
     sweep: SweepConfig = field(default_factory=SweepConfig)
@@ -420,7 +506,15 @@ def _check_per_joint(where: str, rules: dict, v):
     return _check_number(where, float, rules, v)
 
 
+def _check_bool(where: str, v):
+    if not isinstance(v, bool):
+        _fail(where, f"expected true or false, got {type(v).__name__} {v!r}")
+    return v
+
+
 def _check_value(where: str, kind, rules: dict, v):
+    if kind is bool:
+        return _check_bool(where, v)
     if kind is PerJoint:
         return _check_per_joint(where, rules, v)
     if kind in (int, float):
@@ -540,6 +634,20 @@ def _check_relations(c: Config) -> None:
                if f.metadata["help"].startswith("weight of")]  # fmt: skip
     if not any(getattr(c.objective, w) > 0 for w in weights):
         _fail("objective", f"at least one of {['objective.' + w for w in weights]} must be > 0")
+    if c.objective.u_max == ():
+        _fail("objective.u_max", "expected a number, one per joint or a table joint = limit; "
+              "got []")  # fmt: skip
+    kind, given = c.controller.kind, c.gains.given()
+    if given:
+        needed = CONTROLLER_GAINS[kind]
+        extra = [k for k in given if k not in needed]
+        if extra:
+            _fail(f"gains.{extra[0]}", f"controller.kind = {kind!r} has no {extra[0]}; its "
+                  f"gains: {['gains.' + k for k in needed]}")  # fmt: skip
+        missing = [k for k in needed if k not in given]
+        if missing:
+            _fail(f"gains.{missing[0]}", f"give every gain of controller.kind = {kind!r} "
+                  f"({['gains.' + k for k in needed]}) or none (the formula gains)")  # fmt: skip
     sw = c.sweep
     if sw.tau_max < sw.tau_min:
         _fail("sweep.tau_max", f"must be >= sweep.tau_min = {sw.tau_min}, got {sw.tau_max}")

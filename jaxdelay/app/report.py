@@ -122,9 +122,11 @@ class Report:
 _TYPE_WORDS = {"P": "prismatic", "R": "revolute"}
 
 
-def robot_preamble(robot, tau: float | None = None) -> str:
+def robot_preamble(robot, tau: float | None = None, controller: str | None = None) -> str:
     """A report's first paragraph: the robot at hand (its name, joints base to tip with their
-    types, rest point q0, reference amplitudes, gravity, the gain unit N_v C_E), and the delay.
+    types, rest point q0, reference amplitudes, gravity, the gain unit N_v C_E), the delay and,
+    given, the controller in words (``controller``: its kind, gravity term, saturation and
+    gains, e.g. ``jaxdelay.app.commands.common.Problem.controller_text``).
 
     ``robot``: an :class:`jaxdelay.app.robot.Robot` (or anything with its ``name``,
     ``joint_names``, ``q0``, ``amplitude`` and ``plant``). Only the paper preset (``name ==
@@ -148,6 +150,8 @@ def robot_preamble(robot, tau: float | None = None) -> str:
     ]
     if tau is not None:
         parts.append(f"Design delay tau = {tau:g} s.")
+    if controller:
+        parts.append(f"**Controller**: {controller}.")
     return " ".join(parts)
 
 

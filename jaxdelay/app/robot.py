@@ -23,7 +23,7 @@ from jaxdelay.paper.printed import PAPER_Q0
 from jaxdelay.paper.references import AMPLITUDE
 from jaxdelay.paper.robot import paper_motors, paper_plant
 
-__all__ = ["Robot", "build_robot", "default_amplitude"]
+__all__ = ["Robot", "build_robot", "default_amplitude", "per_joint_values"]
 
 #: the paper's joints have no names; configs address them as q1..q5
 PAPER_JOINTS = tuple(f"q{i + 1}" for i in range(len(PAPER_Q0)))
@@ -77,6 +77,13 @@ def _per_joint(where: str, value, names: tuple[str, ...], source: str, missing=N
             )
         return np.array(value, float)
     return np.full(n, float(value))
+
+
+def per_joint_values(where: str, value, robot: Robot) -> np.ndarray:
+    """``(n,)`` values of a per-joint config key ``where`` (a number, a list of n numbers or a
+    table joint name -> number) for ``robot``'s joints; errors name the key and the joints."""
+    source = "the paper robot" if robot.name == "paper" else robot.name
+    return _per_joint(where, value, tuple(robot.joint_names), source)
 
 
 def _paper(rc: RobotConfig) -> Robot:

@@ -4,7 +4,8 @@
   tuple of typed loss terms; ``loss(controller)``; ``metrics(controller)`` ->
   :class:`DesignMetrics`.
 * loss terms (``terms.py``): :class:`Tracking`, :class:`Effort`, :class:`VoltageExcess`,
-  :class:`AbscissaHinge`, :class:`Theorem1Margin`, :class:`FTSMargin`, each with its weight.
+  :class:`AbscissaHinge`, :class:`Theorem1Margin`, :class:`FTSMargin`, :class:`DelayMargin`,
+  each with its weight.
 * parametrisations (``parametrization.py``): :class:`Leaves` (``where=lambda c: (c.Kp, c.Kv)``),
   :class:`DerivativeTime`; :func:`named_leaves` for reports.
 * learning (``learning.py``): :func:`learn`, :func:`learn_scan`.
@@ -53,11 +54,13 @@ from jaxdelay.design.terms import (
     AbstractLinearizationTerm,
     AbstractSimulationTerm,
     AbstractTerm,
+    DelayMargin,
     Effort,
     FTSMargin,
     Theorem1Margin,
     Tracking,
     VoltageExcess,
+    critical_delay_with_gradient,
 )
 
 __all__ = [
@@ -70,6 +73,7 @@ __all__ = [
     "AbstractParametrization",
     "AbstractSimulationTerm",
     "AbstractTerm",
+    "DelayMargin",
     "DelaySweep",
     "DerivativeTime",
     "DesignMetrics",
@@ -82,6 +86,7 @@ __all__ = [
     "Tracking",
     "VoltageExcess",
     "control_effort",
+    "critical_delay_with_gradient",
     "critical_delays",
     "delay_sweep",
     "formula_gains",

@@ -139,6 +139,11 @@ class DesignProblem(eqx.Module):
                     f"Tracking.scale must be a number or shape ({n},) for {n} joints; got "
                     f"{t.scale.shape}"
                 )
+            if isinstance(t, VoltageExcess) and t.u_max.shape not in ((), (1,), (n,)):
+                raise ValueError(
+                    f"VoltageExcess.u_max must be a number or shape ({n},) for {n} joints; got "
+                    f"{t.u_max.shape}"
+                )
         max_delay = tau_value if max_delay is None else float(max_delay)
         if not (np.isfinite(max_delay) and max_delay >= tau_value):
             raise ValueError(

@@ -29,6 +29,8 @@ loss) and its own parameters. Two kinds, by what they read:
   :class:`FTSMargin` (``alpha, beta, horizon,``       max(ln max_{t <= horizon} G(t) -
   ``state_weight, norm, method, sharpness``)          ln(beta / alpha), 0), exact FTS (sup norm
                                                       by default), smoothed
+  :class:`DelayMargin` (``margin, sharpness``)        max(1 - tau_c / ((1 + margin) tau), 0),
+                                                      tau_c the critical delay, smoothed
   ==================================================  ==========================================
 
 Every constructor checks its input and names the parameter and the allowed range. Array
@@ -42,6 +44,7 @@ import abc
 import dataclasses
 
 import equinox as eqx
+import jax
 import jax.numpy as jnp
 import numpy as np
 from jax import Array
@@ -61,6 +64,7 @@ from jaxdelay.stability import (
     spectral_abscissa,
     theorem1,
 )
+from jaxdelay.stability.delay_margin import critical_delay_info
 from jaxdelay.validate import check_chebyshev_degree, check_delay, check_positive
 
 __all__ = [
@@ -68,6 +72,7 @@ __all__ = [
     "AbstractLinearizationTerm",
     "AbstractSimulationTerm",
     "AbstractTerm",
+    "DelayMargin",
     "Effort",
     "FTSMargin",
     "Theorem1Margin",
@@ -169,15 +174,22 @@ class Effort(AbstractSimulationTerm):
 class VoltageExcess(AbstractSimulationTerm):
     """Mean squared excess over the voltage limit, ``(1/T) int max(|u| - u_max, 0)^2 dt / u_max^2``.
 
+    Joint i's excess is measured against its own limit ``u_max_i`` (and normalised by it) when
+    ``u_max`` is one limit per joint; a number is every joint's limit.
+
     Args:
-        u_max: voltage limit [V] > 0.  weight: >= 0.
+        u_max: voltage limit [V] > 0: a number, or ``(n,)`` one per joint (a
+            :class:`~jaxdelay.design.DesignProblem` checks the length).  weight: >= 0.
     """
 
     u_max: Array
     weight: float = eqx.field(static=True)
 
     def __init__(self, u_max=24.0, weight=1.0):
-        self.u_max = check_positive("VoltageExcess.u_max", u_max, shape=())
+        if np.ndim(u_max) == 0:  # a number: as before, a 0-d limit
+            self.u_max = check_positive("VoltageExcess.u_max", u_max, shape=())
+        else:
+            self.u_max = _positive_vector("VoltageExcess.u_max", u_max)
         self.weight = check_weight(weight, "VoltageExcess.weight")
 
     def per_joint(self, sim):
@@ -352,3 +364,101 @@ class FTSMargin(AbstractLinearizationTerm):
             rows=isinstance(self.norm, SupNorm) and self.sharpness is not None,
         )
         return fts_hinge(growth, ts, self.alpha, self.beta, self.horizon, self.sharpness)
+
+
+def _crossing_np(A0, A1):
+    r = critical_delay_info(A0, A1)
+    return np.asarray(r.tau, np.float64), np.asarray(r.omega, np.float64)
+
+
+def _crossing(A0, A1):
+    """``(tau_c, omega_c)`` of :func:`jaxdelay.stability.critical_delay_info` on the host."""
+    out = jax.ShapeDtypeStruct((), A0.dtype)
+    return jax.pure_callback(_crossing_np, (out, out), A0, A1, vmap_method="sequential")
+
+
+@jax.custom_jvp
+def critical_delay_with_gradient(A0: Array, A1: Array) -> Array:
+    """The critical delay tau_c [s] of system (21) (:func:`jaxdelay.stability.critical_delay`,
+    the eigenvalue method on the host), differentiable in ``A0`` and ``A1``.
+
+    At tau_c a root crosses the imaginary axis at ``s = i omega_c``. With ``v``, ``w`` its right
+    and left null vectors of ``M(s) = s I - A0 - A1 e^{-s tau}`` and ``den = w^H M'(s) v``, the
+    root moves by ``ds = w^H (dA0 + dA1 e^{-s tau}) v / den`` under a change of the matrices and
+    by ``ds/dtau = -s e^{-s tau} w^H A1 v / den`` with the delay, so keeping ``Re s = 0`` gives
+    (implicit-function theorem) ``dtau_c = -Re ds / Re ds/dtau``. ``inf`` (stable at every
+    delay), ``0`` (unstable without delay) and ``nan`` have a zero derivative: no crossing moves
+    there. ``vmap`` runs the host computation once per item.
+    """
+    return _crossing(A0, A1)[0]
+
+
+@critical_delay_with_gradient.defjvp
+def _critical_delay_jvp(primals, tangents):
+    A0, A1 = primals
+    dA0, dA1 = tangents
+    tau, omega = _crossing(A0, A1)
+    ok = jnp.isfinite(tau) & jnp.isfinite(omega) & (tau > 0) & (omega > 0)
+    t = jnp.where(ok, tau, 0.0)
+    s = 1j * jnp.where(ok, omega, 1.0)
+    E = jnp.exp(-s * t)
+    eye = jnp.eye(A0.shape[0])
+    U, _, Vh = jnp.linalg.svd(s * eye - A0 - A1 * E)
+    v, w = Vh[-1].conj(), U[:, -1]  # the smallest singular value's right and left vectors
+    den = jnp.vdot(w, (eye + t * A1 * E) @ v)
+    ds_dtau = -s * E * jnp.vdot(w, A1 @ v) / den
+    ds = jnp.vdot(w, (dA0 + dA1 * E) @ v) / den
+    dtau = jnp.where(ok, -jnp.real(ds) / jnp.where(ok, jnp.real(ds_dtau), 1.0), 0.0)
+    return tau, dtau
+
+
+class DelayMargin(AbstractLinearizationTerm):
+    """A delay margin as a loss: zero once the loop stays stable up to ``(1 + margin) tau``.
+
+    With tau_c the critical delay of system (21) (the smallest delay at which the linearised
+    loop loses stability; :func:`critical_delay_with_gradient`) and the shortfall
+    ``x = 1 - tau_c / ((1 + margin) tau)`` (<= 0 iff ``tau_c >= (1 + margin) tau``; 1 for a loop
+    unstable without delay, ``-inf`` for one stable at every delay), the term is the smooth
+    hinge ``ln(1 + e^{p x}) / p`` with ``p = sharpness`` (default 20: at most ``ln 2 / p = 0.035``
+    at the boundary, below 1e-3 once tau_c exceeds the target by 25 %), or ``max(x, 0)`` with
+    ``sharpness=None``. At ``tau = 0`` the target is 0 and only a loop unstable without delay
+    is penalised. The critical delay is computed on the host (not under ``jit``'s control flow:
+    one eigenvalue problem of size ``2 (2n)^2`` per evaluation) and differentiated by the
+    implicit-function theorem at the crossing root.
+
+    Args:
+        margin: m >= 0, the relative margin asked for.  weight: >= 0.
+        sharpness: ``p > 0`` of the smooth hinge, or None for the exact one (static).
+    """
+
+    margin: Array
+    weight: float = eqx.field(static=True)
+    sharpness: float | None = eqx.field(static=True)
+
+    def __init__(self, margin=0.25, weight=1.0, sharpness=20.0):
+        self.margin = check_positive("DelayMargin.margin", margin, strict=False, shape=())
+        self.weight = check_weight(weight, "DelayMargin.weight")
+        if sharpness is not None:
+            sharpness = float(check_positive("DelayMargin.sharpness", sharpness, shape=()))
+        self.sharpness = sharpness
+
+    def critical_delay(self, lin: Linearization) -> Array:
+        """tau_c [s] of the linearised loop (differentiable; see the class)."""
+        return critical_delay_with_gradient(lin.A0, lin.A1)
+
+    def shortfall(self, lin: Linearization, tau) -> Array:
+        """``x = 1 - tau_c / ((1 + margin) tau)``: > 0 where the margin is not met."""
+        tc = self.critical_delay(lin)
+        target = (1.0 + self.margin) * jnp.asarray(tau, float)
+        positive = target > 0
+        finite = jnp.isfinite(tc)
+        x = 1.0 - jnp.where(finite, tc, 0.0) / jnp.where(positive, target, 1.0)
+        x = jnp.where(finite, x, -jnp.inf)  # stable at every delay: no shortfall at all
+        # tau = 0: only a loop unstable without delay (tau_c = 0) falls short
+        return jnp.where(positive, x, jnp.where(tc > 0, -jnp.inf, 1.0))
+
+    def __call__(self, lin, tau):
+        x = self.shortfall(lin, tau)
+        if self.sharpness is None:
+            return jnp.maximum(x, 0.0)
+        return jnp.logaddexp(0.0, self.sharpness * x) / self.sharpness

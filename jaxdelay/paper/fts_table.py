@@ -67,11 +67,12 @@ def loop_matrices(plant, controller, q0) -> tuple[np.ndarray, np.ndarray, int]:
 
 
 def design_loops(design, gain_sets: dict) -> dict:
-    """``{label: (A_L0, A_L1, 0)}`` of a :class:`jaxdelay.design.PDDesign` per PD gain set."""
+    """``{label: (A_L0, A_L1, controller state size)}`` of a design problem's loop per gain set
+    (a controller: a PD's state size is 0, a PID's n)."""
     out = {}
     for label, gains in gain_sets.items():
         lin = linearize(design.loop(gains))
-        out[label] = (np.asarray(lin.A0), np.asarray(lin.A1), 0)
+        out[label] = (np.asarray(lin.A0), np.asarray(lin.A1), getattr(gains, "state_size", 0))
     return out
 
 

@@ -92,6 +92,9 @@ def model_stability_section(
     omega0: float = 100.0,
     robot: str | None = None,
     joint_names=None,
+    built: dict | None = None,
+    labels: dict | None = None,
+    descriptions: dict | None = None,
 ) -> Section:
     """Linearise the robot's loop under each controller and analyse eq. (21) for it.
 
@@ -111,6 +114,11 @@ def model_stability_section(
         robot: the robot's name in the text (e.g. its URDF file); None: the paper's robot, whose
             text cites its tables and the simulation section.
         joint_names: ``(n,)`` names of the joints in the tables and text (default q1..qn).
+        built: ``{key: controller}`` for the keys of ``controllers``, analysed instead of
+            :func:`build_controllers`' (e.g. a configuration's law with its gravity term or
+            the user's gains; ``jaxdelay stability``).  labels, descriptions: ``{key: text}``,
+            the row label and the sentence of the section text of each such controller
+            (default: those of :func:`build_controllers`' laws).
     """
     names = list(CONTROLLERS) if controllers is None else list(controllers)
     bad = [c for c in names if c not in CONTROLLERS]
@@ -122,8 +130,11 @@ def model_stability_section(
     check_int("n_taus", n_taus, 2)
     q0 = jnp.asarray(q0, dtype=float)
     names_j = _joint_names(joint_names, plant.n)
-    labels = _LABELS if robot is None else _ROBOT_LABELS
-    ctrls = build_controllers(plant, q0, omega0)
+    labels = {**(_LABELS if robot is None else _ROBOT_LABELS), **(labels or {})}
+    ctrls = build_controllers(plant, q0, omega0) if built is None else dict(built)
+    missing = [c for c in names if c not in ctrls]
+    if missing:
+        raise ValueError(f"built has no controller for {missing}")
     holding = np.asarray(holding_voltage(plant, q0))
     where = f"linearised at its equilibrium near q0 = {_vector(q0)}"
     equilibria = {}
@@ -350,7 +361,9 @@ def model_stability_section(
             if robot is None
             else f"Stability of {robot} linearised from the model (eqs. 12-13, 21, Theorem 1)"
         ),
-        text=section_text(robot, names_j, q0, names, equilibria, omega0, N, N_check),
+        text=section_text(
+            robot, names_j, q0, names, equilibria, omega0, N, N_check, labels, descriptions
+        ),  # fmt: skip
         rows=rows,
         tables=tables,
         figures=figures,
@@ -423,11 +436,18 @@ def equilibrium_note(term: str, offset, holding, joint_names, joint_types) -> st
     return f"{term} holds the weight ({load}; {largest})"
 
 
-def section_text(robot, joint_names, q0, controllers, equilibria, omega0, N, N_check) -> str:
+def section_text(
+    robot, joint_names, q0, controllers, equilibria, omega0, N, N_check, labels=None,
+    descriptions=None,
+) -> str:  # fmt: skip
     """The section's text: what was linearised (robot, controllers, q0) and how it is analysed.
 
     ``robot`` None: the paper's robot (its tables and simulation section are cited); else the
-    robot's name. ``equilibria``: controller key -> :func:`equilibrium_note`."""
+    robot's name. ``equilibria``: controller key -> :func:`equilibrium_note`. ``labels``,
+    ``descriptions``: ``{key: text}`` replacing the default label and sentence of a controller
+    (a configuration's own law); with ``descriptions`` the controllers are described by them
+    alone, also on the paper's robot."""
+    labels = {**(_LABELS if robot is None else _ROBOT_LABELS), **(labels or {})}
     if robot is None:
         plant = "The paper plant (Tables 1-2)"
         ctrl = (
@@ -437,11 +457,11 @@ def section_text(robot, joint_names, q0, controllers, equilibria, omega0, N, N_c
     else:
         plant = f"{robot} ({len(joint_names)} joints, base to tip: {', '.join(joint_names)})"
         ctrl = "; ".join(_DESCRIPTIONS[c].format(omega0=omega0) for c in controllers)
-    held = "; ".join(
-        f"{_LABELS[c] if robot is None else _ROBOT_LABELS[c]}: {equilibria[c]}"
-        for c in controllers
-        if c in equilibria
-    )
+    if descriptions:
+        ctrl = "; ".join(
+            descriptions.get(c) or _DESCRIPTIONS[c].format(omega0=omega0) for c in controllers
+        )
+    held = "; ".join(f"{labels[c]}: {equilibria[c]}" for c in controllers if c in equilibria)
     return (
         f"{plant} with each controller and a constant reference at q0 = {_vector(q0)} is "
         "linearised by forward-mode autodiff at the loop's equilibrium y*, found by Newton on "

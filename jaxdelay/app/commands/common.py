@@ -1,6 +1,8 @@
 """Pieces the commands share: the design problem of a configuration (its ``[objective]`` mapped to
-the typed loss terms of :mod:`jaxdelay.design`), the learning and evaluation stages, gain sets by
-name (each a :class:`~jaxdelay.control.DelayedPD`), and the tables every report has."""
+the typed loss terms of :mod:`jaxdelay.design`), the controller of ``[controller]`` and ``[gains]``
+(:meth:`Problem.controller`, the one place a command builds one), the learning and evaluation
+stages, gain sets by name (each a controller of the configured kind), and the tables every
+report has."""
 
 from __future__ import annotations
 
@@ -15,16 +17,33 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxdelay.app.config import Config, ConfigError, ObjectiveConfig
-from jaxdelay.app.robot import Robot, build_robot
+from jaxdelay.app.config import (
+    CONTROLLER_GAINS,
+    Config,
+    ConfigError,
+    ControllerConfig,
+    ObjectiveConfig,
+)
+from jaxdelay.app.robot import Robot, build_robot, per_joint_values
 from jaxdelay.app.run_directory import RunDir, log
-from jaxdelay.control import DelayedPD, eq19_gains
+from jaxdelay.control import (
+    AbstractController,
+    DelayedComputedTorque,
+    DelayedPD,
+    DelayedPID,
+    GravityCompensation,
+    GravitySource,
+    eq19_gains,
+)
 from jaxdelay.design import (
     FTS_BANDWIDTH,
     AbscissaHinge,
+    DelayMargin,
+    DerivativeTime,
     DesignProblem,
     Effort,
     FTSMargin,
+    Leaves,
     Theorem1Margin,
     Tracking,
     VoltageExcess,
@@ -36,7 +55,8 @@ from jaxdelay.document import Table
 from jaxdelay.io import DamagedFileError, read_npz
 from jaxdelay.loop.linearization import linearize
 from jaxdelay.optimize.adam import verify_checkpoint
-from jaxdelay.paper.model_stability_section import gains_table
+from jaxdelay.paper.controllers import paper_pid
+from jaxdelay.paper.model_stability_section import gains_table, gravity_term
 from jaxdelay.paper.references import HORIZON, paper_reference
 from jaxdelay.solver.memory import (
     MAX_FIXED_STEPS,
@@ -51,19 +71,23 @@ from jaxdelay.stability import M2, SupNorm, spectral_abscissa, state_weight
 #: per-joint metrics of :meth:`PDDesign.metrics` ((n,) each) and loop-wide ones (scalars)
 PER_JOINT = ("tracking", "effort", "voltage")
 LOOP_WIDE = ("abscissa", "theorem1_lambda_max", "theorem1_margin", "theorem1_horizon")
-#: the names of the two gain sets every command compares
+#: the names of the two gain sets every command compares: the baseline (eq. (19) for the PD,
+#: KIND_FORMULA for the PID and computed torque, GIVEN for [gains]) and the learned one
 FORMULA, LEARNED = "eq. (19)", "learned"
+KIND_FORMULA, GIVEN = "formula", "given"
 
 #: ``[objective]`` weight key -> its typed loss term (the one place where config names meet the
 #: design layer; the config refuses any other key). Every term is in the problem, weight 0
 #: where unused, so that the metrics (Theorem 1's alpha, beta) do not depend on the weights.
+#: Each builder takes the section, the reference amplitudes ``(n,)`` and the voltage limit
+#: (a number or ``(n,)``, ``objective.u_max`` resolved for the robot's joints).
 TERMS = {
-    "tracking": lambda o, amp: Tracking(amp, o.tracking),
-    "effort": lambda o, amp: Effort(o.u_scale, o.effort),
-    "voltage": lambda o, amp: VoltageExcess(o.u_max, o.voltage),
-    "abscissa": lambda o, amp: AbscissaHinge(o.abscissa_target, o.abscissa, o.N),
-    "theorem1": lambda o, amp: Theorem1Margin(o.alpha, o.beta, o.t_final, o.theorem1),
-    "fts": lambda o, amp: FTSMargin(
+    "tracking": lambda o, amp, u_max: Tracking(amp, o.tracking),
+    "effort": lambda o, amp, u_max: Effort(o.u_scale, o.effort),
+    "voltage": lambda o, amp, u_max: VoltageExcess(u_max, o.voltage),
+    "abscissa": lambda o, amp, u_max: AbscissaHinge(o.abscissa_target, o.abscissa, o.N),
+    "theorem1": lambda o, amp, u_max: Theorem1Margin(o.alpha, o.beta, o.t_final, o.theorem1),
+    "fts": lambda o, amp, u_max: FTSMargin(
         o.alpha,
         o.beta,
         o.fts_target,
@@ -72,17 +96,63 @@ TERMS = {
         norm=SupNorm() if o.fts_norm == "sup" else M2(),
         sharpness=o.fts_sharpness or None,
     ),
+    "delay_margin": lambda o, amp, u_max: DelayMargin(o.delay_margin_target, o.delay_margin),
 }
 
 
-def objective_terms(o: ObjectiveConfig, amplitude) -> tuple:
-    """The loss terms of ``[objective]`` (see :data:`TERMS`)."""
+def objective_terms(o: ObjectiveConfig, amplitude, u_max=None) -> tuple:
+    """The loss terms of ``[objective]`` (see :data:`TERMS`); ``u_max``: the voltage limit
+    resolved per joint (default ``o.u_max``, which must then be a number)."""
     if not any(getattr(o, name) > 0 for name in TERMS):
         raise ConfigError(
             f"config key 'objective': at least one of {['objective.' + t for t in TERMS]} must "
             "be > 0"
         )
-    return tuple(build(o, np.asarray(amplitude, float)) for build in TERMS.values())
+    u_max = o.u_max if u_max is None else u_max
+    amp = np.asarray(amplitude, float)
+    return tuple(build(o, amp, u_max) for build in TERMS.values())
+
+
+#: ``controller.kind`` -> the word the reports use for the law
+KIND_WORDS = {
+    "pd": "delayed PD on the motor voltages (eq. 18)",
+    "pid": "delayed PID on the motor voltages (back-calculation anti-windup)",
+    "computed_torque": "delayed computed torque (eqs. 17+20, exact model)",
+}
+#: ``controller.kind`` -> its short name in a table row
+KIND_SHORT = {"pd": "delayed PD", "pid": "PID",
+              "computed_torque": "delayed computed torque (eqs. 17+20)"}  # fmt: skip
+#: ``controller.gravity`` -> :class:`~jaxdelay.control.GravitySource` (None: no gravity term)
+GRAVITY = {
+    "none": None,
+    "reference": GravitySource.REFERENCE,
+    "delayed": GravitySource.DELAYED_MEASUREMENT,
+}
+
+
+def gravity_source(kind: str, setting: str) -> GravitySource | None:
+    """Where the ``kind`` law evaluates its gravity term under ``controller.gravity = setting``
+    (``"default"``: none for the PD and PID, the delayed measurement for the computed torque,
+    eq. 17); None: no gravity term."""
+    if setting == "default":
+        setting = "delayed" if kind == "computed_torque" else "none"
+    return GRAVITY[setting]
+
+
+def _pid_gains(c):
+    return (c.Kp, c.Ki, c.Kv)
+
+
+def _integral_gain(c):
+    return c.Ki
+
+
+#: the design variables of each kind for ``optimize.parametrization`` (module-level selectors,
+#: so that a second run reuses the compiled step)
+PARAMETRIZATION_OF = {
+    ("pid", "derivative-time"): DerivativeTime(extra=_integral_gain),
+    ("pid", "gains"): Leaves(_pid_gains),
+}
 
 
 @dataclass(frozen=True, eq=False)
@@ -108,20 +178,172 @@ class Problem:
             p.tau,
             p.t1 if t1 is None else t1,
             p.dt if dt is None else dt,
-            objective_terms(o, self.robot.amplitude),
+            objective_terms(o, self.robot.amplitude, self.u_max()),
             N=o.N,
             max_delay=max_delay,
         )
 
-    def formula_gains(self) -> DelayedPD:
-        """Eq. (19) at ``q0`` (H_ii of the robot there, ``problem.omega0``; Kv clipped at 0)."""
-        H = self.robot.plant.chain.inertia_matrix(self.robot.q0)
-        Kp, Kv = eq19_gains(jnp.diag(H), self.robot.plant.motors, self.config.problem.omega0)
-        return DelayedPD(jnp.asarray(Kp), jnp.asarray(Kv))
+    # -- the controller of [controller] and [gains] ------------------------------------------
 
-    def start_gains(self, formula: DelayedPD) -> DelayedPD:
-        """The optimiser's start: eq. (19)'s Kp with Kv = td_init Kp (eq. 19's Kv is 0)."""
-        return DelayedPD(formula.Kp, self.config.optimize.td_init * formula.Kp)
+    @property
+    def kind(self) -> str:
+        """``controller.kind``: ``"pd"``, ``"pid"`` or ``"computed_torque"``."""
+        return self.config.controller.kind
+
+    def u_max(self):
+        """``objective.u_max`` for the robot's joints: a number, or ``(n,)`` [V]."""
+        u = self.config.objective.u_max
+        if isinstance(u, int | float):
+            return float(u)
+        return per_joint_values("objective.u_max", u, self.robot)
+
+    def given_gains(self) -> dict[str, np.ndarray] | None:
+        """``[gains]`` for the robot's joints (``{gain: (n,)}``), or None when none is given."""
+        given = self.config.gains.given()
+        if not given:
+            return None
+        return {k: per_joint_values(f"gains.{k}", v, self.robot) for k, v in given.items()}
+
+    def controller(self, gains: dict | None = None, kind: str | None = None, at=None):
+        """The configured law (``controller.kind``, or ``kind``) with ``gains`` ``{name: (n,)}``
+        (its :data:`~jaxdelay.app.config.CONTROLLER_GAINS`), by default the library's formula
+        gains at ``at`` (``problem.omega0`` for the PD, ``controller.bandwidth`` for the PID
+        and the computed torque: :func:`jaxdelay.control.eq19_gains` at ``q0`` with Kv clipped
+        at 0, :func:`jaxdelay.paper.controllers.paper_pid`,
+        :meth:`jaxdelay.control.DelayedComputedTorque.critically_damped`), its gravity term
+        from ``controller.gravity`` (the robot's own plant as the controller's model) and, with
+        ``controller.saturate``, the voltage limit ``objective.u_max``."""
+        kind = self.kind if kind is None else kind
+        cc, plant = self.config.controller, self.robot.plant
+        source = gravity_source(kind, cc.gravity)
+        u_max = self.u_max() if cc.saturate else None
+        if gains is None:
+            gains = self._formula(kind, at)
+        g = {k: jnp.asarray(gains[k], float) for k in CONTROLLER_GAINS[kind]}
+        if kind == "computed_torque":
+            return DelayedComputedTorque(
+                plant, g["Kp"], g["Kv"], u_max, gravity=source is not None,
+                gravity_source=source or GravitySource.DELAYED_MEASUREMENT,
+            )  # fmt: skip
+        comp = None if source is None else GravityCompensation(plant, source)
+        if kind == "pid":
+            return DelayedPID(g["Kp"], g["Ki"], g["Kv"], u_max, gravity=comp)
+        return DelayedPD(g["Kp"], g["Kv"], u_max, gravity=comp)
+
+    def _formula(self, kind: str, at=None) -> dict:
+        plant = self.robot.plant
+        if kind == "pd":
+            H = plant.chain.inertia_matrix(self.robot.q0)
+            omega0 = self.config.problem.omega0 if at is None else at
+            Kp, Kv = eq19_gains(jnp.diag(H), plant.motors, omega0)
+            return {"Kp": Kp, "Kv": Kv}
+        lam = self.config.controller.bandwidth if at is None else at
+        if kind == "pid":
+            pid = paper_pid(plant, lam)
+            return {"Kp": pid.Kp, "Ki": pid.Ki, "Kv": pid.Kv}
+        ct = DelayedComputedTorque.critically_damped(plant, lam)
+        return {"Kp": ct.Kp, "Kv": ct.Kv}
+
+    def formula_gains(self, at=None):
+        """The configured law with its formula gains (for the PD: eq. (19) at ``q0``, H_ii of
+        the robot there, ``problem.omega0``; Kv clipped at 0); ``at``: another omega0 or
+        bandwidth."""
+        return self.controller(at=at)
+
+    def baseline(self):
+        """The gains every command starts from and compares with: ``[gains]`` when given, else
+        the formula's."""
+        return self.controller(self.given_gains())
+
+    @property
+    def baseline_name(self) -> str:
+        """The baseline gain set's name: ``"given"`` ([gains]), ``"eq. (19)"`` (the PD's
+        formula) or ``"formula"`` (the PID's and computed torque's)."""
+        if self.config.gains.given():
+            return GIVEN
+        return FORMULA if self.kind == "pd" else KIND_FORMULA
+
+    def start_gains(self, baseline):
+        """The optimiser's start: the given gains as they are; the formula's with
+        Kv = td_init Kp for the PD and PID (their formula Kv is 0, and the design variables
+        are logarithms), as it is for the computed torque (Kv = 2 lambda > 0)."""
+        if self.config.gains.given() or self.kind == "computed_torque":
+            return baseline
+        return eqx.tree_at(lambda c: c.Kv, baseline, self.config.optimize.td_init * baseline.Kp)
+
+    def parametrization(self):
+        """The design variables of ``optimize.parametrization`` for this kind (the PID's
+        include Ki)."""
+        name = self.config.optimize.parametrization
+        special = PARAMETRIZATION_OF.get((self.kind, name))
+        return parametrization_from_name(name) if special is None else special
+
+    def from_stage(self, stage) -> AbstractController:
+        """The configured law with the gains of a stage (``{"Kp", "Kv"[, "Ki"]}``)."""
+        return self.controller({k: np.asarray(stage[k]) for k in CONTROLLER_GAINS[self.kind]})
+
+    def check_start(self) -> None:
+        """Refuse, before a run directory is made, given gains the optimiser cannot start from
+        (it moves the logarithms of the gains, so each must be > 0)."""
+        given = self.given_gains()
+        for k, v in (given or {}).items():
+            if not np.all(v > 0):
+                raise ConfigError(
+                    f"config key 'gains.{k}': the optimiser starts from the given gains and "
+                    f"works on their logarithms, so each must be > 0; got {v.tolist()}"
+                )
+
+    def controller_text(self, ctrl=None, kind: str | None = None) -> str:
+        """The analysed or designed law in words, from the controller itself: its kind, its
+        gravity term, its saturation and where its gains come from (``ctrl``: default the
+        baseline; ``kind``: its kind, default ``controller.kind``)."""
+        kind = self.kind if kind is None else kind
+        ctrl = self.baseline() if ctrl is None else ctrl
+        cc = self.config.controller
+        if self.config.gains.given() and kind == self.kind:
+            origin = "gains from [gains]"
+        elif kind == "pd":
+            origin = f"formula gains eq. (19) at omega0 = {self.config.problem.omega0:g} rad/s"
+        elif kind == "pid":
+            origin = (f"formula gains Kp = {cc.bandwidth:g} N_v C_E, Ki = {cc.bandwidth:g} Kp / 4,"
+                      " Kv = 0")  # fmt: skip
+        else:
+            origin = (f"formula gains Kp = {cc.bandwidth:g}^2 1/s^2, Kv = 2 x {cc.bandwidth:g} "
+                      "1/s")  # fmt: skip
+        u = getattr(ctrl, "u_max", None)
+        sat = (
+            "voltages not saturated"
+            if u is None
+            else "voltages clipped at u_max = ["
+            + ", ".join(f"{float(x):.4g}" for x in np.asarray(u).ravel())
+            + "] V"
+        )
+        gravity = gravity_term(ctrl).removesuffix("; its integrator")
+        gravity = gravity.removesuffix(" and its integrator")  # (the equilibrium notes' words)
+        return f"{KIND_WORDS[kind]}; {gravity}; {sat}; {origin}"
+
+    def controller_label(self, ctrl, kind: str) -> str:
+        """A short row label of the ``kind`` law ``ctrl`` (its gains' origin, gravity term and
+        saturation), e.g. ``"PID, given gains, gravity at the reference"``."""
+        cc = self.config.controller
+        if self.config.gains.given() and kind == self.kind:
+            origin = "given gains"
+        elif kind == "pd":
+            origin = "eq. (19) gains"
+        else:
+            origin = f"{cc.bandwidth:g} rad/s bandwidth"
+        source = (
+            (ctrl.gravity_source if ctrl.gravity else None)
+            if isinstance(ctrl, DelayedComputedTorque)
+            else getattr(getattr(ctrl, "gravity", None), "source", None)
+        )
+        where = {
+            None: "no gravity term",
+            GravitySource.REFERENCE: "gravity at the reference",
+            GravitySource.DELAYED_MEASUREMENT: "gravity at the delayed measurement",
+        }
+        sat = ", saturated at u_max" if getattr(ctrl, "u_max", None) is not None else ""
+        return f"{KIND_SHORT[kind]}, {origin}, {where[source]}{sat}"
 
 
 def _simulations(config: Config, command: str) -> list[tuple]:
@@ -170,7 +392,9 @@ def check_memory(problem: Problem, command: str) -> None:
     it), naming the config keys and the estimate. The library checks each solve too, but only
     one at a time: the batches of a vmapped sweep are counted here."""
     memory_limit()  # a malformed JAXDELAY_MEMORY_LIMIT is reported as itself
-    ny, nj = 2 * problem.robot.n, problem.robot.n  # the delayed PD adds no controller state
+    nj = problem.robot.n
+    # the loop state: the plant's 2n, and the PID's integrators (the PD and CT have no state)
+    ny = 2 * nj + (nj if problem.kind == "pid" else 0)
     for what, keys, t1_key, t1, dt_key, dt, delay, batch, reverse in _simulations(
         problem.config, command
     ):
@@ -239,7 +463,14 @@ def _loop_abscissa(loop, tau, N: int):
 
 
 def safe_start(
-    design: DesignProblem, start_at, omega0: float, what: str, abscissa_of=None
+    design: DesignProblem,
+    start_at,
+    omega0: float,
+    what: str,
+    abscissa_of=None,
+    *,
+    key: str = "problem.omega0",
+    symbol: str = "omega0",
 ) -> SafeStart:
     """A start whose linearised loop is stable at ``design.tau``: ``start_at(omega0)`` if its
     spectral abscissa (Chebyshev degree ``design.N``) is < 0, else ``start_at(w)`` at the largest
@@ -247,7 +478,9 @@ def safe_start(
     start in it). A NaN abscissa (no root converged) counts as unstable. A
     :class:`~jaxdelay.app.config.ConfigError` with advice when no omega0 down to
     ``omega0 / 4096`` is stable. ``abscissa_of(controller) -> float``: how to compute the
-    abscissa (default: the linearised loop of ``design`` alone, one compiled program)."""
+    abscissa (default: the linearised loop of ``design`` alone, one compiled program).
+    ``key``, ``symbol``: the config key and the name of the scaled parameter in the messages
+    (``controller.bandwidth``, ``bandwidth`` for the PID and computed-torque formulas)."""
     tau = float(design.tau)
     count = 0
     if abscissa_of is None:
@@ -262,7 +495,7 @@ def safe_start(
     if s0 < 0:
         return SafeStart(start_at(omega0), omega0, s0, omega0, s0, math.inf, count, "")
     unstable = (
-        f"{what} at omega0 = {omega0:g} rad/s is unstable at tau = {tau:g} s (spectral "
+        f"{what} at {symbol} = {omega0:g} rad/s is unstable at tau = {tau:g} s (spectral "
         f"abscissa {s0:+.3g} 1/s at N = {design.N})"
     )
     hi, lo = omega0, None
@@ -275,7 +508,7 @@ def safe_start(
         hi = w
     if lo is None:
         raise ConfigError(
-            f"config key 'problem.omega0': {unstable}, and so is every omega0 tried down to "
+            f"config key '{key}': {unstable}, and so is every {symbol} tried down to "
             f"{hi:.3g} rad/s: the loop cannot be stabilised by lowering the gains; check "
             "problem.tau, the [robot] and its motors"
         )
@@ -287,11 +520,28 @@ def safe_start(
         else:
             hi = mid
     note = (
-        f"{unstable}; starting from omega0 = {lo:.4g} rad/s instead, the largest stable omega0 "
-        f"found by bisection (abscissa {s_lo:+.3g} 1/s; {hi:.4g} rad/s is unstable). Set "
-        "problem.omega0 to choose the start."
+        f"{unstable}; starting from {symbol} = {lo:.4g} rad/s instead, the largest stable "
+        f"{symbol} found by bisection (abscissa {s_lo:+.3g} 1/s; {hi:.4g} rad/s is unstable). "
+        f"Set {key} to choose the start."
     )
     return SafeStart(start_at(lo), lo, s_lo, omega0, s0, hi, count, note)
+
+
+def given_start(design: DesignProblem, gains, what: str, abscissa_of=None) -> SafeStart:
+    """The given gains as the start, after checking that their loop is stable at
+    ``design.tau``; a :class:`~jaxdelay.app.config.ConfigError` with advice if it is not (the
+    optimiser cannot start from an unstable loop: its loss is not finite)."""
+    if abscissa_of is None:
+        abscissa_of = lambda c: _loop_abscissa(design.loop(c), design.tau, design.N)  # noqa: E731
+    s0 = float(abscissa_of(gains))
+    if not s0 < 0:
+        raise ConfigError(
+            f"config key 'gains': {what} is unstable at tau = {float(design.tau):g} s (spectral "
+            f"abscissa {s0:+.3g} 1/s at N = {design.N}); give gains that are stable at "
+            "problem.tau (`jaxdelay stability` analyses them), or leave [gains] out to start "
+            "from the formula gains"
+        )
+    return SafeStart(gains, math.nan, s0, math.nan, s0, math.inf, 1, "")
 
 
 def learn_stage(
@@ -305,7 +555,22 @@ def learn_stage(
     training reference at the same delay and Chebyshev degree: the start's abscissa is read
     from that compiled program (which the command compiles anyway) instead of compiling one of
     its own; each check then costs one evaluation run."""
-    o, omega0 = problem.config.optimize, problem.config.problem.omega0
+    o, kind = problem.config.optimize, problem.config.controller.kind
+    given = bool(problem.config.gains.given())
+    if kind == "pd":
+        omega0, key, symbol = problem.config.problem.omega0, "problem.omega0", "omega0"
+        what = f"the optimiser's start (eq. (19)'s Kp, Kv = {o.td_init:g} s x Kp)"
+    else:
+        omega0, key, symbol = problem.config.controller.bandwidth, "controller.bandwidth", (
+            "bandwidth")  # fmt: skip
+        what = (
+            f"the optimiser's start (the PID formula's Kp and Ki, Kv = {o.td_init:g} s x Kp)"
+            if kind == "pid"
+            else "the optimiser's start (the computed-torque formula, Kp = bandwidth^2, "
+            "Kv = 2 bandwidth)"
+        )
+    if given:
+        what = "the optimiser's start (the gains of [gains])"
     abscissa_of = None
     if evaluation is not None:
         ev_design, ev_dt = evaluation
@@ -316,23 +581,31 @@ def learn_stage(
             metrics = _metrics_of_sets(ev_design, stack({FORMULA: c, LEARNED: c}), ev_dt)
             return metrics["abscissa"][0]
 
-    def start_at(w):  # eq. (19)'s Kp scales as omega0^2
-        scale = (w / omega0) ** 2
-        return problem.start_gains(eqx.tree_at(lambda c: c.Kp, formula, formula.Kp * scale))
+    def start_at(w):
+        if given or w == omega0:  # the configured start itself
+            return problem.start_gains(formula)
+        if kind == "pd":  # eq. (19)'s Kp scales as omega0^2
+            scale = (w / omega0) ** 2
+            return problem.start_gains(eqx.tree_at(lambda c: c.Kp, formula, formula.Kp * scale))
+        return problem.start_gains(problem.formula_gains(at=w))
 
     def compute():
         checkpoint = run.path / "optimizer.ckpt"
         if checkpoint.exists():  # a damaged one is refused before the start is checked
             verify_checkpoint(checkpoint)
-        what = f"the optimiser's start (eq. (19)'s Kp, Kv = {o.td_init:g} s x Kp)"
-        start = safe_start(design, start_at, omega0, what, abscissa_of)
+        if given:  # the user's gains are not moved: refused with advice when unstable
+            start = given_start(design, start_at(omega0), what, abscissa_of)
+        else:
+            start = safe_start(design, start_at, omega0, what, abscissa_of, key=key,
+                               symbol=symbol)  # fmt: skip
         if start.note:
             log(f"note: {start.note}")
-        log(f"optimising Kp, Kv at tau = {float(design.tau)} s (adam, {o.steps} steps max)")
+        names = ", ".join(CONTROLLER_GAINS.get(kind, ("Kp", "Kv")))
+        log(f"optimising {names} at tau = {float(design.tau)} s (adam, {o.steps} steps max)")
         res = learn(
             design,
             start.gains,
-            parametrization_from_name(o.parametrization),
+            problem.parametrization(),
             learning_rate=o.learning_rate,
             b1=o.b1,
             max_steps=o.steps,
@@ -344,8 +617,7 @@ def learn_stage(
             progress=True,
         )
         return {
-            "Kp": res.params.Kp,
-            "Kv": res.params.Kv,
+            **{k: getattr(res.params, k) for k in CONTROLLER_GAINS.get(kind, ("Kp", "Kv"))},
             "losses": res.losses,
             "best_loss": res.best_loss,
             "steps": res.steps,
@@ -364,6 +636,7 @@ def learn_stage(
 
 
 def gains_of(stage) -> DelayedPD:
+    """The delayed PD of a stage's ``Kp``, ``Kv`` (:meth:`Problem.from_stage`: any kind)."""
     return DelayedPD(jnp.asarray(stage["Kp"]), jnp.asarray(stage["Kv"]))
 
 
@@ -407,8 +680,15 @@ def evaluate(design: DesignProblem, gain_sets: dict[str, DelayedPD], dt: float) 
     return flatten_by_name(by_name(_metrics_of_sets(design, stack(gain_sets), dt), gain_sets))
 
 
-def json_gains(c: DelayedPD) -> dict:
-    return {"Kp": np.asarray(c.Kp, float).tolist(), "Kv": np.asarray(c.Kv, float).tolist()}
+def gain_leaves(c) -> dict:
+    """``{"Kp"[, "Ki"], "Kv"}`` arrays of a PD, PID or computed-torque controller."""
+    return {k: getattr(c, k) for k in ("Kp", "Ki", "Kv") if hasattr(c, k)}
+
+
+def json_gains(c) -> dict:
+    """The gains of a PD, PID or computed-torque controller (``Kp``[, ``Ki``], ``Kv``)."""
+    return {k: np.asarray(getattr(c, k), float).tolist() for k in ("Kp", "Ki", "Kv")
+            if hasattr(c, k)}  # fmt: skip
 
 
 def optimizer_summary(learned: dict) -> dict:
@@ -484,9 +764,13 @@ def per_joint_table(caption, metrics_by_set: dict, joint_names) -> Table:
     return Table(caption, cols, rows)
 
 
-def loop_table(by_set: dict, robot: Robot | None = None) -> Table:
+def loop_table(
+    by_set: dict, robot: Robot | None = None, critical: dict | None = None, tau=None
+) -> Table:
     """Each gain set's loop-wide metrics; with ``robot``, the caption says what was linearised
-    and where (the robot, the delayed PD of each row, its equilibrium near q0)."""
+    and where (the robot, the controller of each row, its equilibrium near q0). ``critical``
+    ``{set: tau_c [s]}`` and the design delay ``tau``: the critical delay and the delay margin
+    ``tau_c / tau - 1`` beside the abscissa."""
     q0 = "" if robot is None else ", ".join(f"{x:.4g}" for x in np.asarray(robot.q0, float))
     where = (
         ""
@@ -494,32 +778,95 @@ def loop_table(by_set: dict, robot: Robot | None = None) -> Table:
         else f" of {robot.name} under each row's gains, at the loop's equilibrium near "
         f"q0 = [{q0}] (the reference at t = 0)"
     )
+    if critical is None:
+        return Table(
+            f"Loop-wide stability of the linearised loop{where} (spectral abscissa [1/s], "
+            "Theorem 1)",
+            ["gains", *LOOP_WIDE],
+            [[s, *[float(m[k]) for k in LOOP_WIDE]] for s, m in by_set.items()],
+        )
+    rows = []
+    for s, m in by_set.items():
+        tc = float(critical[s])
+        margin = tc / float(tau) - 1.0 if tau else math.inf
+        rows.append([s, float(m["abscissa"]), tc, margin,
+                     *[float(m[k]) for k in LOOP_WIDE if k != "abscissa"]])  # fmt: skip
     return Table(
-        f"Loop-wide stability of the linearised loop{where} (spectral abscissa [1/s], Theorem 1)",
-        ["gains", *LOOP_WIDE],
-        [[s, *[float(m[k]) for k in LOOP_WIDE]] for s, m in by_set.items()],
+        f"Loop-wide stability of the linearised loop{where} (spectral abscissa [1/s] at tau = "
+        f"{float(tau):g} s, critical delay tau_c [s], delay margin tau_c / tau - 1, Theorem 1)",
+        ["gains", "abscissa", "critical_delay", "delay_margin",
+         *[k for k in LOOP_WIDE if k != "abscissa"]],
+        rows,
+    )  # fmt: skip
+
+
+def margin_finding(critical: dict, metrics: dict, tau: float, config: Config) -> str:
+    """The delay margin of each gain set in a sentence, with what the objective asked for."""
+    o = config.objective
+    parts = []
+    for s, tc in critical.items():
+        tc = float(tc)
+        margin = f"margin {tc / tau - 1:+.3g}" if tau > 0 and math.isfinite(tc) else "no margin"
+        if math.isinf(tc):
+            margin = "stable at every delay"
+        elif tc == 0:
+            margin = "unstable without delay"
+        parts.append(f"{s}: abscissa {float(metrics[s]['abscissa']):.4g} 1/s, critical delay "
+                     f"{tc:.4g} s ({margin})")  # fmt: skip
+    asked = (
+        f"objective.delay_margin = {o.delay_margin:g} asks for tau_c >= (1 + "
+        f"{o.delay_margin_target:g}) tau = {(1 + o.delay_margin_target) * tau:.4g} s"
+        if o.delay_margin > 0
+        else "the objective has no delay-margin term (objective.delay_margin = 0)"
     )
+    return f"Delay margin at tau = {tau:g} s: " + "; ".join(parts) + f"; {asked}."
 
 
-def learned_from(path: str, n: int) -> DelayedPD:
-    """The learned gains of a finished ``optimize`` or ``compare`` run directory (of n joints)."""
+def learned_from(path: str, n: int, problem: Problem | None = None):
+    """The learned gains of a finished ``optimize`` or ``compare`` run directory (of n joints):
+    a delayed PD, or with ``problem`` its configured law, after checking that the run learned
+    that kind (``controller.kind`` of its ``config.toml``)."""
     f = Path(path) / "stages" / "optimize.npz"
     if not f.is_file():
         raise ConfigError(
             f"sweep.learned: {path!r} is not a finished `jaxdelay optimize` run directory (no {f})"
         )
     try:  # an older jaxdelay's file has no SHA-256: its zip CRCs are all that can be checked
-        gains = gains_of(read_npz(f, require_checksum=False))
+        stage = read_npz(f, require_checksum=False)
     except DamagedFileError as e:
         raise DamagedFileError(
             f"sweep.learned: stage file {e}; rerun that optimize run (with --restart)"
         ) from None
-    if gains.Kp.shape != (n,):
+    kp = np.asarray(stage["Kp"])
+    if kp.shape != (n,):
         raise ConfigError(
-            f"sweep.learned: the gains in {str(f)!r} are for {gains.Kp.shape[0]} joints; this "
+            f"sweep.learned: the gains in {str(f)!r} are for {kp.shape[0]} joints; this "
             f"robot has {n} (a run of another robot?)"
         )
-    return gains
+    if problem is None:
+        return gains_of(stage)
+    theirs, mine = _run_controller(Path(path)), problem.config.controller
+    for key in ("kind", "gravity", "saturate"):  # the law the gains belong to
+        if theirs.get(key, getattr(ControllerConfig(), key)) != getattr(mine, key):
+            raise ConfigError(
+                f"sweep.learned: {path!r} learned its gains with controller.{key} = "
+                f"{theirs.get(key, getattr(ControllerConfig(), key))!r}; this run has "
+                f"controller.{key} = {getattr(mine, key)!r}"
+            )
+    return problem.from_stage(stage)
+
+
+def _run_controller(path: Path) -> dict:
+    """``[controller]`` of a run directory's ``config.toml`` (empty before the section existed,
+    or without the file: the defaults)."""
+    import tomllib
+
+    try:
+        data = tomllib.loads((path / "config.toml").read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return {}
+    section = data.get("controller", {})
+    return section if isinstance(section, dict) else {}
 
 
 def chunked_sweep(run: RunDir, design, controller, taus, chunk: int, name: str) -> dict:

@@ -1,5 +1,6 @@
-"""``jaxdelay compare``: the gains learned at ``problem.tau`` on ``problem.reference`` against
-eq. (19)'s on every metric, on each of ``compare.references`` and over a delay sweep.
+"""``jaxdelay compare``: the gains of the ``[controller]`` law learned at ``problem.tau`` on
+``problem.reference`` against the baseline's (eq. (19), the law's formula, or ``[gains]``) on
+every metric, on each of ``compare.references`` and over a delay sweep.
 compute -> summarise -> render."""
 
 from __future__ import annotations
@@ -11,7 +12,6 @@ import numpy as np
 
 from jaxdelay.app import plotting
 from jaxdelay.app.commands.common import (
-    FORMULA,
     LEARNED,
     LOOP_WIDE,
     PER_JOINT,
@@ -19,7 +19,6 @@ from jaxdelay.app.commands.common import (
     check_memory,
     chunked_sweep,
     evaluate,
-    gains_of,
     json_gains,
     learn_stage,
     loop_table,
@@ -35,7 +34,7 @@ from jaxdelay.app.commands.common import (
 from jaxdelay.app.config import Config
 from jaxdelay.app.report import Report, delay_text, robot_preamble
 from jaxdelay.app.run_directory import RunDir, log, releasing
-from jaxdelay.control import DelayedPD
+from jaxdelay.control import AbstractController
 from jaxdelay.design import DesignProblem
 from jaxdelay.design.sweep import critical_delays
 from jaxdelay.document import Section
@@ -50,7 +49,7 @@ class Computed:
 
     problem: Problem
     train: DesignProblem
-    gains: dict[str, DelayedPD]
+    gains: dict[str, AbstractController]
     learned: dict
     evaluations: dict[str, dict[str, dict]]
     taus: np.ndarray
@@ -61,7 +60,7 @@ class Computed:
 def compute(problem: Problem, run: RunDir) -> Computed:
     p, c = problem.config.problem, problem.config.compare
     train = problem.design(p.reference, max_delay=max(p.tau, c.sweep_tau_max))
-    formula = problem.formula_gains()
+    formula = problem.baseline()
     # the start's stability check reads the compiled evaluation on the training reference
     # (run below anyway) when it is one of compare.references
     check = None
@@ -69,7 +68,7 @@ def compute(problem: Problem, run: RunDir) -> Computed:
         ev = problem.design(p.reference, t1=HORIZON[p.reference], dt=p.eval_dt)
         check = (ev, p.eval_dt)
     learned = learn_stage(run, problem, train, formula, evaluation=check)
-    gains = {FORMULA: formula, LEARNED: gains_of(learned)}
+    gains = {problem.baseline_name: formula, LEARNED: problem.from_stage(learned)}
     evaluations = {}
     for ref in c.references:
         design = problem.design(ref, t1=HORIZON[ref], dt=p.eval_dt)
@@ -93,9 +92,10 @@ def compute(problem: Problem, run: RunDir) -> Computed:
 
 
 def tracking_ratio(c: Computed) -> dict[str, float]:
-    """Mean tracking error, learned / eq. (19), per reference."""
+    """Mean tracking error, learned / baseline (eq. (19), formula or given), per reference."""
+    base = c.problem.baseline_name
     return {
-        ref: float(np.mean(d[LEARNED]["tracking"]) / np.mean(d[FORMULA]["tracking"]))
+        ref: float(np.mean(d[LEARNED]["tracking"]) / np.mean(d[base]["tracking"]))
         for ref, d in c.evaluations.items()
     }
 
@@ -106,6 +106,11 @@ def summarise(c: Computed) -> dict:
         "robot": c.problem.robot.name,
         "tau": p.tau,
         "trained_on": p.reference,
+        "controller": {
+            "kind": c.problem.kind,
+            "baseline": c.problem.baseline_name,
+            "description": c.problem.controller_text(),
+        },
         "gains": {s: json_gains(g) for s, g in c.gains.items()},
         "optimizer": optimizer_summary(c.learned),
         "references": {
@@ -147,8 +152,9 @@ def render(c: Computed, summary: dict, run: RunDir) -> tuple[Report, dict]:
                 fig_dir / "tracking_per_joint.png",
             )  # fmt: skip
         )
+    base = c.problem.baseline_name
     for ref, d in ev_by_ref.items():
-        first = d[FORMULA]
+        first = d[base]
         figs.append(
             plotting.joint_panels(
                 first["ts"],
@@ -176,7 +182,7 @@ def render(c: Computed, summary: dict, run: RunDir) -> tuple[Report, dict]:
         )  # fmt: skip
     )
 
-    sec = Section("compare", f"{robot.name}: learned vs eq. (19) gains at tau = {p.tau} s")
+    sec = Section("compare", f"{robot.name}: learned vs {base} gains at tau = {p.tau} s")
     sec.findings.append(
         training_finding(summary["optimizer"], trained)
         + step_check(c.problem.config, c.train, ev_by_ref.get(trained, {}).get(LEARNED), trained)
@@ -187,7 +193,7 @@ def render(c: Computed, summary: dict, run: RunDir) -> tuple[Report, dict]:
     ratio = summary["tracking_ratio_learned_over_formula"]
     better = [r for r, v in ratio.items() if v < 1]
     sec.findings.append(
-        "Mean tracking error, learned / eq. (19): "
+        f"Mean tracking error, learned / {base}: "
         + ", ".join(f"{r} {v:.3g}" for r, v in ratio.items())
         + f" -- the learned gains track better on {len(better)} of {len(ratio)} references."
     )
@@ -207,7 +213,7 @@ def render(c: Computed, summary: dict, run: RunDir) -> tuple[Report, dict]:
                 robot.joint_names,
             )
         )
-    sec.tables.append(loop_table(first_ref, robot))
+    sec.tables.append(loop_table(first_ref, robot, critical=c.critical, tau=p.tau))
     fts_tab, fts_fig, fts_notes, summary["fts"] = fts_comparison(
         design_loops(c.train, c.gains),
         p.tau,
@@ -218,7 +224,8 @@ def render(c: Computed, summary: dict, run: RunDir) -> tuple[Report, dict]:
     sec.tables.append(fts_tab)
     sec.findings += fts_notes
     sec.figures += [str(f.relative_to(run.path)) for f in figs] + [fts_fig]
-    report = Report("jaxdelay compare", summary=False, preamble=robot_preamble(robot, tau=p.tau))
+    preamble = robot_preamble(robot, tau=p.tau, controller=c.problem.controller_text())
+    report = Report("jaxdelay compare", summary=False, preamble=preamble)
     report.add(sec)
     arrays = {
         "tau": c.taus,
@@ -240,6 +247,7 @@ def run(config: Config, out, restart: bool = False, force: bool = False) -> dict
     ``restart``, ``force``: see :class:`~jaxdelay.app.run_directory.RunDir`."""
     problem = Problem.of(config)
     check_memory(problem, "compare")  # before any work, and before the directory
+    problem.check_start()
     run_dir = RunDir(out, "compare", config, restart=restart, force=force)
     computed = compute(problem, run_dir)
     summary = summarise(computed)

@@ -1,5 +1,7 @@
-"""``jaxdelay optimize``: learn Kp, Kv at ``problem.tau`` on ``problem.reference`` and compare them
-with eq. (19)'s on that reference. compute -> summarise -> render."""
+"""``jaxdelay optimize``: learn the gains of the ``[controller]`` law (the PD's Kp, Kv by default)
+at ``problem.tau`` on ``problem.reference`` and compare them with the baseline's (eq. (19), the
+law's formula, or ``[gains]``) on that reference, critical delays and delay margins included.
+compute -> summarise -> render."""
 
 from __future__ import annotations
 
@@ -9,15 +11,14 @@ import numpy as np
 
 from jaxdelay.app import plotting
 from jaxdelay.app.commands.common import (
-    FORMULA,
     LEARNED,
     Problem,
     check_memory,
     evaluate,
-    gains_of,
     json_gains,
     learn_stage,
     loop_table,
+    margin_finding,
     optimizer_summary,
     per_joint_table,
     robot_gains_table,
@@ -28,8 +29,9 @@ from jaxdelay.app.commands.common import (
 from jaxdelay.app.config import Config
 from jaxdelay.app.report import Report, robot_preamble
 from jaxdelay.app.run_directory import RunDir, releasing
-from jaxdelay.control import DelayedPD
+from jaxdelay.control import AbstractController
 from jaxdelay.design import DesignProblem
+from jaxdelay.design.sweep import critical_delays
 from jaxdelay.document import Section
 
 TRAJECTORY = ("ts", "q", "q_ref")
@@ -37,40 +39,58 @@ TRAJECTORY = ("ts", "q", "q_ref")
 
 @dataclass(frozen=True, eq=False)
 class Computed:
-    """What ``optimize`` computed: the gain sets by name, the optimisation stage, and every
-    metric of each gain set on the training reference at ``problem.eval_dt``."""
+    """What ``optimize`` computed: the gain sets by name (the baseline first), the optimisation
+    stage, every metric of each gain set on the training reference at ``problem.eval_dt``, and
+    each set's critical delay [s]."""
 
     problem: Problem
     design: DesignProblem
-    gains: dict[str, DelayedPD]
+    gains: dict[str, AbstractController]
     learned: dict
     metrics: dict[str, dict]
+    critical: dict[str, float]
 
 
 def compute(problem: Problem, run: RunDir) -> Computed:
     p = problem.config.problem
     design = problem.design(p.reference)
-    formula = problem.formula_gains()
+    baseline = problem.baseline()
     # the start's stability check reads the evaluation's compiled program (run below anyway)
-    learned = learn_stage(run, problem, design, formula, evaluation=(design, p.eval_dt))
-    sets = {FORMULA: formula, LEARNED: gains_of(learned)}
+    learned = learn_stage(run, problem, design, baseline, evaluation=(design, p.eval_dt))
+    sets = {problem.baseline_name: baseline, LEARNED: problem.from_stage(learned)}
     ev = run.stage("evaluate", lambda: evaluate(design, sets, p.eval_dt))
-    return Computed(problem, design, sets, learned, unflatten_by_name(ev, sets))
+    tc = run.stage(
+        "critical_delays", lambda: {"tau_c": critical_delays(design, list(sets.values()))}
+    )
+    critical = {n: float(t) for n, t in zip(sets, tc["tau_c"])}
+    return Computed(problem, design, sets, learned, unflatten_by_name(ev, sets), critical)
 
 
 def summarise(c: Computed) -> dict:
     """metrics.json: gains (also in units of N_v C_E), the optimiser, every metric by set."""
     p = c.problem.config.problem
     unit = np.asarray(c.problem.robot.plant.motors.back_emf_gain())
-    return {
+    out = {
         "robot": c.problem.robot.name,
         "tau": p.tau,
         "reference": p.reference,
+        "controller": {
+            "kind": c.problem.kind,
+            "baseline": c.problem.baseline_name,
+            "description": c.problem.controller_text(),
+        },
         "gains": {s: json_gains(g) for s, g in c.gains.items()},
-        "gains_over_NvCE": {
+    }
+    if c.problem.kind != "computed_torque":  # voltage gains (the CT's are in 1/s^2 and 1/s)
+        out["gains_over_NvCE"] = {
             s: {k: (np.asarray(v) / unit).tolist() for k, v in json_gains(g).items()}
             for s, g in c.gains.items()
-        },
+        }
+    return out | {
+        "critical_delay": dict(c.critical),
+        "delay_margin": {
+            s: (t / p.tau - 1.0 if p.tau > 0 else float("inf")) for s, t in c.critical.items()
+        },  # fmt: skip
         "optimizer": optimizer_summary(c.learned),
         "metrics": {
             s: {k: np.asarray(v).tolist() for k, v in m.items() if k not in TRAJECTORY}
@@ -85,7 +105,8 @@ def render(c: Computed, summary: dict, run: RunDir) -> tuple[Report, dict]:
     robot = c.problem.robot
     fig_dir = run.path / "figures"
     losses = c.learned["losses"]
-    ev = c.metrics[FORMULA]
+    base = c.problem.baseline_name
+    ev = c.metrics[base]
     figs = [
         plotting.curves(np.arange(1, len(losses) + 1), {"loss": losses}, "adam step", "loss",
                         f"Training loss at tau = {p.tau} s ({p.reference})",
@@ -96,11 +117,12 @@ def render(c: Computed, summary: dict, run: RunDir) -> tuple[Report, dict]:
                               fig_dir / "response.png", reference=ev["q_ref"],
                               joint_names=robot.joint_names),
     ]  # fmt: skip
-    sec = Section("optimize", f"{robot.name}: learned vs eq. (19) gains at tau = {p.tau} s")
+    sec = Section("optimize", f"{robot.name}: learned vs {base} gains at tau = {p.tau} s")
     sec.findings.append(
         training_finding(summary["optimizer"], p.reference)
         + step_check(c.problem.config, c.design, c.metrics[LEARNED], p.reference)
     )
+    sec.findings.append(margin_finding(c.critical, c.metrics, p.tau, c.problem.config))
     sec.tables.append(
         robot_gains_table("Gains per joint, also in units of N_v C_E", c.gains, robot)
     )
@@ -109,9 +131,10 @@ def render(c: Computed, summary: dict, run: RunDir) -> tuple[Report, dict]:
             f"Per-joint metrics (evaluation step {p.eval_dt} s)", c.metrics, robot.joint_names
         )  # fmt: skip
     )
-    sec.tables.append(loop_table(c.metrics, robot))
+    sec.tables.append(loop_table(c.metrics, robot, critical=c.critical, tau=p.tau))
     sec.figures += [str(f.relative_to(run.path)) for f in figs]
-    report = Report("jaxdelay optimize", summary=False, preamble=robot_preamble(robot, tau=p.tau))
+    preamble = robot_preamble(robot, tau=p.tau, controller=c.problem.controller_text())
+    report = Report("jaxdelay optimize", summary=False, preamble=preamble)
     report.add(sec)
     arrays = {
         "losses": losses,
@@ -126,6 +149,7 @@ def run(config: Config, out, restart: bool = False, force: bool = False) -> dict
     ``restart``, ``force``: see :class:`~jaxdelay.app.run_directory.RunDir`."""
     problem = Problem.of(config)  # the robot is checked before the directory is touched
     check_memory(problem, "optimize")  # before any work, and before the directory
+    problem.check_start()
     run_dir = RunDir(out, "optimize", config, restart=restart, force=force)
     computed = compute(problem, run_dir)
     summary = summarise(computed)
