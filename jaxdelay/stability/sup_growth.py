@@ -117,8 +117,9 @@ def _combine(M: np.ndarray, v: Array) -> list[Array]:
 
 def _compact(flag: Array, capacity: int) -> tuple[Array, Array]:
     """Indices of the first ``capacity`` true entries of ``flag`` (``(N,)``; padded with 0) and
-    their count: a log-depth prefix sum and one scatter (``jnp.nonzero`` is ~7x slower here)."""
-    rank = jax.lax.associative_scan(jnp.add, flag.astype(jnp.int32))
+    their count: a prefix sum and one scatter. (``jnp.nonzero`` runs 2x slower here, and a
+    log-depth ``associative_scan`` 2x faster but adds ~1 s of compile.)"""
+    rank = jnp.cumsum(flag.astype(jnp.int32))
     slot = jnp.where(flag, rank - 1, capacity)
     index = jnp.arange(flag.shape[0], dtype=jnp.int32)
     picked = jnp.zeros(capacity, jnp.int32).at[slot].set(index, mode="drop")
@@ -148,8 +149,8 @@ def _abs_integrals(v: Array, s: int, capacity: int | None = None) -> tuple[Array
         with a sign change in ``[a, b]``, summed over the pieces (``v``: ``(s + 1, M)``)."""
         lo, hi = v[:-1], v[1:]
         kink = (lo * hi < 0) & (jnp.maximum(jnp.abs(lo), jnp.abs(hi)) > floor)
-        coef = jnp.stack(_combine(C, v))[:, None, :]  # (s + 1, 1, M)
-        F = jnp.stack(_combine(Q, v))
+        coef = (jnp.asarray(C, v.dtype) @ v)[:, None, :]  # (s + 1, 1, M)
+        F = jnp.asarray(Q, v.dtype) @ v
         r = _secant_newton(coef, lo, hi, a, b)
         powers = jnp.arange(1, s + 2, dtype=v.dtype)[:, None, None]
         F_r = _horner(jnp.concatenate([jnp.zeros_like(coef[:1]), coef / powers]), r)
