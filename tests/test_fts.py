@@ -498,7 +498,14 @@ def test_nonlinear_paper_loop_from_the_maximiser_reaches_G():
         return x_eq + eps * jnp.where(t >= 0.0, jnp.asarray(phi0), past)
 
     sol = jd.solve_dde(
-        loop, history, 0.2, t_star, rtol=1e-9, atol=1e-16, saveat=jnp.array([t_star])
+        loop,
+        history,
+        0.2,
+        t_star,
+        rtol=1e-9,
+        atol=1e-16,
+        saveat=jnp.array([t_star]),
+        max_steps=65536,
     )
     dx = (np.asarray(sol.xs[-1]) - np.asarray(x_eq)) / eps
     ratio = np.sum(dx**2 * R) / _linear_norm2(phi, 0.2, R, phi0)

@@ -455,7 +455,14 @@ def test_nonlinear_paper_loop_from_the_sup_maximiser_reaches_G():
         return y_eq + eps * jax.vmap(lambda v: jnp.interp(t, jn, v), in_axes=1)(jv)
 
     sol = jd.solve_dde(
-        loop, history, tau, t_star, rtol=1e-9, atol=1e-16, saveat=jnp.array([t_star])
+        loop,
+        history,
+        tau,
+        t_star,
+        rtol=1e-9,
+        atol=1e-16,
+        saveat=jnp.array([t_star]),
+        max_steps=65536,
     )
     assert int(sol.result) == 0
     dy = (np.asarray(sol.xs[-1]) - np.asarray(y_eq)) / eps
