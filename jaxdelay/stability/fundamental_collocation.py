@@ -163,7 +163,8 @@ class FundamentalMatrix(eqx.Module):
 
     Attributes:
         start: ``(K, P, n, n)`` ``X(k tau + o_g)`` at every interval start.
-        stages: ``(K, P, s, n, n)`` ``X`` at the Radau nodes ``k tau + o_g + c_i w_g``.
+        stages: ``(K, s, P, n, n)`` ``X`` at the Radau nodes ``k tau + o_g + c_i w_g`` (node-major,
+            as the reductions read them).
         end: ``(n, n)`` ``X(K tau)``.
         offsets: ``(P,)`` interval starts [s] in a segment.  widths: ``(P,)`` [s].
     """
@@ -211,10 +212,13 @@ def _stage_operators(A0, A1, w, s: int):
     return D, DA
 
 
-def _real_stages(Ut: Array, s: int) -> Array:
-    """Stage values ``(..., s, n, n)`` from the eigen-stages ``(..., m, n, n)``."""
+def _real_stages(Ut: Array, s: int, layout: str = "qi,...iab->...qab") -> Array:
+    """Stage values ``(..., s, n, n)`` (or another ``layout`` of the einsum) from the
+    eigen-stages ``(..., m, n, n)``."""
     _, _, _, rows = _eigen_stages(s)
-    return jnp.real(jnp.einsum("qi,...iab->...qab", jnp.asarray(rows, Ut.dtype), Ut))
+    rows = jnp.asarray(rows)
+    # real parts only: Re(r u) = Re r Re u - Im r Im u
+    return jnp.einsum(layout, rows.real, Ut.real) - jnp.einsum(layout, rows.imag, Ut.imag)
 
 
 def fundamental_matrix(
@@ -223,7 +227,7 @@ def fundamental_matrix(
     """``X`` on ``[0, K tau]`` (``K = method.segments``) by Radau IIA collocation, segment by
     segment (``tau > 0``).
 
-    ``reduce(start, stages)`` (``(P, n, n)``, ``(P, s, n, n)``: one segment), if given, is
+    ``reduce(start, stages)`` (``(P, n, n)``, ``(s, P, n, n)``: one segment), if given, is
     evaluated inside the segment loop, where the segment's values are still in cache; its
     outputs come back stacked over the segments (``None`` without it).
     """
@@ -258,7 +262,7 @@ def fundamental_matrix(
             jnp.einsum("giab,gbc->giac", nuD_im, starts),
         )
         eigen = from_start + forced
-        stages = _real_stages(eigen, s)
+        stages = _real_stages(eigen, s, "qi,giab->qgab")
         out = None if reduce is None else reduce(starts, stages)
         return (x_end, eigen), (starts, stages, out)
 

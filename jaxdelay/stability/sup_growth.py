@@ -172,6 +172,12 @@ def _node_values(start: Array, stages: Array) -> Array:
     return jnp.concatenate([start[None], jnp.moveaxis(stages, -3, 0)])
 
 
+def _mesh_nodes(start: Array, stages: Array) -> Array:
+    """``(s + 1, P, n, n)``: a segment's interval starts ``(P, n, n)`` and stages ``(s, P, n, n)``
+    (:class:`FundamentalMatrix` is node-major already)."""
+    return jnp.concatenate([start[None], stages])
+
+
 def _sum_rows(Y: Array, widths: Array, s: int, capacity: int | None = None):
     """``int sum_j |Y_ij|`` over intervals: ``Y`` ``(s + 1, B, n, n)`` at the nodes, ``widths``
     ``(B,)``; returns ``(B, n)`` and the unresolved sign changes (``capacity``: default all)."""
@@ -221,7 +227,7 @@ def growth_grid(A0, A1, tau, W, method: RadauSteps) -> SupGrid:
 
     def reduce(start, stages):
         point = jnp.sum(jnp.abs(start), axis=-1)  # (P, n)
-        I, dropped = _sum_rows(_node_values(start, stages) @ A1, widths, s, capacity)
+        I, dropped = _sum_rows(_mesh_nodes(start, stages) @ A1, widths, s, capacity)
         return point, I, dropped
 
     fm, (point, I, dropped) = fundamental_matrix(A0, A1, tau, method, reduce)
@@ -302,8 +308,8 @@ def maximiser(tau, t, grid: SupGrid, method: RadauSteps, rows, step):
     # the partial step [k tau + o_g, t]; masked pieces collapse onto the window's edges
     vals = jnp.concatenate(
         [
-            _node_values(fm.start[km1], fm.stages[km1]),
-            _node_values(fm.start[k], fm.stages[k]),
+            _mesh_nodes(fm.start[km1], fm.stages[km1]),
+            _mesh_nodes(fm.start[k], fm.stages[k]),
             _node_values(step.start[k], step.stages[k])[:, None],
         ],
         axis=1,
