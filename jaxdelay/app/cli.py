@@ -222,11 +222,50 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+#: environment variable naming the CLI's XLA compilation cache folder ("off": no cache)
+CACHE_ENV = "JAXDELAY_XLA_CACHE"
+
+
+def compilation_cache_dir() -> str | None:
+    """The folder of the CLI's persistent XLA compilation cache, or ``None`` for none.
+
+    ``$JAXDELAY_XLA_CACHE`` if set (``off``, ``0``, ``false`` or empty: no cache), else
+    ``$XDG_CACHE_HOME/jaxdelay/xla`` (``~/.cache/jaxdelay/xla``). A ``JAX_COMPILATION_CACHE_DIR``
+    already set is left to JAX (``None`` here).
+    """
+    if os.environ.get("JAX_COMPILATION_CACHE_DIR"):
+        return None
+    path = os.environ.get(CACHE_ENV)
+    if path is not None:
+        return None if path.strip().lower() in ("", "0", "off", "false", "no") else path
+    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+    return os.path.join(base, "jaxdelay", "xla")
+
+
+def _enable_compilation_cache(jax) -> None:
+    """JAX's persistent compilation cache for this process: a second run of the same
+    command on the same robot loads its compiled programs instead of compiling them again (the
+    cache is keyed by the program itself and the XLA version, so a hit gives the executable a
+    fresh compile would). A folder that cannot be made just leaves the cache off."""
+    path = compilation_cache_dir()
+    if path is None:
+        return
+    try:
+        os.makedirs(path, exist_ok=True)
+    except OSError:
+        return
+    jax.config.update("jax_compilation_cache_dir", path)
+    if "JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS" not in os.environ:
+        # the programs of a run compile in 0.2-10 s each; JAX's default floor of 1 s skips many
+        jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.2)
+
+
 def main(argv=None) -> int:
     """Entry point of the `jaxdelay` console script."""
     import jax
 
     jax.config.update("jax_enable_x64", True)
+    _enable_compilation_cache(jax)
     args = build_parser().parse_args(argv)
     # Ctrl-C raises KeyboardInterrupt (handled below) even when the parent started this process
     # with SIGINT ignored (Python then keeps it ignored: background shells, some test runners)

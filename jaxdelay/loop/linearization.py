@@ -149,32 +149,57 @@ def _tolerance(y, rtol, atol):
 
 
 def _newton(loop, t, y0, iterations, rtol, atol):
-    """Fixed-count Newton on G(y) = F(t, y, y); a step that is not finite is not taken."""
+    """Fixed-count Newton on G(y) = F(t, y, y); a step that is not finite is not taken.
 
-    def G(y):
-        return loop(t, y, y)
+    Each iteration takes G(y) from the primal of the Jacobian's forward pass (one evaluation,
+    not two), and the derivative of the root is :func:`_root`'s rule, so the compiled program
+    holds the loop's Jacobian once: a smaller program to compile."""
+    frozen = jax.lax.stop_gradient(loop)  # the iterations need no derivatives (see _root)
 
-    frozen = jax.lax.stop_gradient(loop)  # the iterations need no derivatives (see below)
+    def value(v):
+        r = frozen(t, v, v)
+        return r, r
 
     def body(_, carry):
         y, done, count = carry
-        r = frozen(t, y, y)
+        J, r = jax.jacfwd(value, has_aux=True)(y)
         ok = jnp.linalg.norm(r) <= _tolerance(y, rtol, atol)
         done = done | ok
         count = count + jnp.where(done, 0, 1)
-        step = jnp.linalg.solve(jax.jacfwd(lambda v: frozen(t, v, v))(y), r)
+        step = jnp.linalg.solve(J, r)
         step = jnp.where(jnp.all(jnp.isfinite(step)) & ~done, step, 0.0)
         return y - step, done, count
 
     start = (jax.lax.stop_gradient(y0), jnp.array(False), jnp.array(0))
     y, _, count = jax.lax.fori_loop(0, iterations, body, start)
-    y = jax.lax.stop_gradient(y)
-    # implicit-function theorem: one Newton step from the (stopped) root with a stopped Jacobian
-    # has value y (G(y) ~ 0) and derivative -J^{-1} dG/dp with respect to the loop's parameters
-    J = jax.lax.stop_gradient(jax.jacfwd(G)(y))
-    y = y - jnp.linalg.solve(J, G(y) - jax.lax.stop_gradient(G(y)))
-    r = jnp.linalg.norm(G(y))
+    y = _root(loop, t, jax.lax.stop_gradient(y))
+    r = jnp.linalg.norm(loop(t, y, y))
     return y, r <= _tolerance(y, rtol, atol), r, count
+
+
+@eqx.filter_custom_jvp
+def _root(loop, t, y):
+    """The root ``y`` of G(y) = F(t, y, y), with the implicit-function derivative below."""
+    return y
+
+
+@_root.def_jvp
+def _root_jvp(primals, tangents):
+    """d y* = -J^{-1} dG/dp dp, J = dG/dy at the root (p: the loop's parameters and t); the
+    same derivative as one Newton step from the stopped root with a stopped Jacobian."""
+    loop, t, y = primals
+    t_loop, t_t, _ = tangents
+    has_loop = bool(jax.tree_util.tree_leaves(t_loop))
+    if t_t is None and not has_loop:
+        return y, jnp.zeros_like(y)
+    if t_t is None:
+        _, dG = eqx.filter_jvp(lambda lp: lp(t, y, y), (loop,), (t_loop,))
+    elif not has_loop:
+        _, dG = jax.jvp(lambda tt: loop(tt, y, y), (t,), (t_t,))
+    else:
+        _, dG = eqx.filter_jvp(lambda lp, tt: lp(tt, y, y), (loop, t), (t_loop, t_t))
+    J = jax.jacfwd(lambda v: loop(t, v, v))(y)
+    return y, -jnp.linalg.solve(J, dG)
 
 
 def equilibrium(

@@ -184,9 +184,48 @@ class OpenChain(eqx.Module):
         """Per link i: orientation R_i, link origin p_i, joint point o_i and world joint axis a_i.
 
         ``p_i`` is where link i's vectors start (``o_i`` moved by ``q_i a_i`` for a prismatic
-        joint); ``a_i = R_{i-1} axes[i]`` (the axis is fixed in link i-1). Python lists of length
-        n, unrolled at trace time (n is static and small).
+        joint); ``a_i = R_{i-1} axes[i]`` (the axis is fixed in link i-1). Returns ``(n, 3, 3)``,
+        ``(n, 3)``, ``(n, 3)``, ``(n, 3)`` stacks and the end effector ``(3,)``.
+
+        Link algebra on stacked arrays: every link's joint rotation at once, then the
+        running product ``R_i = R_{i-1} Rot(axes[i], q_i)`` (the one sequential step, one small
+        product per link), then axes, offsets and origins at once. The traced program grows by a
+        few operations per link instead of a Python loop body's ~100, so XLA's compile time
+        hardly grows with n; the same operations in the same order as :meth:`_frames_unrolled`,
+        the former loop, to which it agrees to rounding.
         """
+        self._check_q(q)
+        prismatic = np.array([jt == PRISMATIC for jt in self.joint_types])
+        eye = jnp.eye(3, dtype=self.base.dtype)
+        if prismatic.all():
+            local = jnp.broadcast_to(eye, (self.n, 3, 3))
+        else:
+            local = jax.vmap(rotation)(self.axes, q)
+            if prismatic.any():  # a prismatic joint does not turn its link
+                local = jnp.where(prismatic[:, None, None], eye, local)
+        rot, rots = eye, []
+        for i in range(self.n):  # R_i = R_{i-1} Rot_i, unrolled: one fused product per link
+            rot = rot if prismatic[i] else _matmul(rot, local[i])
+            rots.append(rot)
+        rots = jnp.stack(rots)
+        parents = jnp.concatenate([eye[None], rots[:-1]])  # R_{i-1}
+        world_axes = _matvec(parents, self.axes)
+        # joint i+1 = joint i + [prismatic] q_i a_i + R_i link_vectors[i]
+        slide = jnp.where(prismatic[:, None], q[:, None] * world_axes, 0.0)
+        reach = _matvec(rots, self.link_vectors)
+        origin, joint_points, link_origins = self.base, [], []
+        for i in range(self.n):  # running sum, in the former loop's order
+            joint_points.append(origin)
+            link_origin = origin + slide[i] if prismatic[i] else origin
+            link_origins.append(link_origin)
+            origin = link_origin + reach[i]
+        return rots, jnp.stack(link_origins), jnp.stack(joint_points), world_axes, origin
+
+    def _frames_unrolled(self, q: Array):
+        """:meth:`_frames` as one Python loop body per link, unrolled at trace time (compile time
+        grows with n), kept as the reference it is tested against and the benchmarks'
+        baseline. (A ``lax.scan`` over the links compiled a little faster still, but ran the
+        plant Jacobian up to 30% slower at n = 12 on CPU: XLA's loop overhead per link.)"""
         self._check_q(q)
         origin = self.base
         rot = jnp.eye(3, dtype=self.base.dtype)
@@ -203,14 +242,14 @@ class OpenChain(eqx.Module):
             joint_points.append(origin)
             world_axes.append(axis_world)
             origin = link_origin + _matvec(rot, self.link_vectors[i])
-        return rots, link_origins, joint_points, world_axes, origin
+        stack = jnp.stack
+        return stack(rots), stack(link_origins), stack(joint_points), stack(world_axes), origin
 
     def forward_kinematics(self, q: Array) -> Kinematics:
         """Positions and orientations of every link frame at configuration ``q`` ``(n,)``."""
-        rots, link_origins, joint_points, _, end = self._frames(q)
-        rotations = jnp.stack(rots)
-        com = jnp.stack(link_origins) + _matvec(rotations, self.com_offsets)
-        return Kinematics(jnp.stack([*joint_points, end]), rotations, com)
+        rotations, link_origins, joint_points, _, end = self._frames(q)
+        com = link_origins + _matvec(rotations, self.com_offsets)
+        return Kinematics(jnp.concatenate([joint_points, end[None]]), rotations, com)
 
     def end_effector(self, q: Array) -> Array:
         """End-effector position ``(3,)`` [m] at configuration ``q``."""
@@ -244,17 +283,11 @@ class OpenChain(eqx.Module):
         prismatic); ``inertia = (m, m c, J_o)``, each link's mass ``(n,)``, first moment
         ``(n, 3)`` and rotational inertia about the base origin ``(n, 3, 3)``.
         """
-        rots, link_origins, joint_points, world_axes, _ = self._frames(q)
-        s_w, s_v = [], []
-        for jt, a, o in zip(self.joint_types, world_axes, joint_points):
-            if jt == PRISMATIC:
-                s_w.append(jnp.zeros_like(a))
-                s_v.append(a)
-            else:
-                s_w.append(a)
-                s_v.append(jnp.cross(o, a))
-        R = jnp.stack(rots)
-        c = jnp.stack(link_origins) + _matvec(R, self.com_offsets)
+        R, link_origins, o, a, _ = self._frames(q)
+        prismatic = np.array([jt == PRISMATIC for jt in self.joint_types])[:, None]
+        s_w = jnp.where(prismatic, jnp.zeros_like(a), a)
+        s_v = jnp.where(prismatic, a, jnp.cross(o, a))
+        c = link_origins + _matvec(R, self.com_offsets)
         m = self.masses
         # J_o = R I R^T + m ([c]^T [c]) = R I R^T + m (|c|^2 E - c c^T)   (parallel axes)
         inertia_c = _matmul(_matmul(R, self.inertias), jnp.swapaxes(R, -1, -2))
@@ -262,7 +295,7 @@ class OpenChain(eqx.Module):
         j_o = inertia_c + m[:, None, None] * (
             cc[:, None, None] * jnp.eye(3) - c[:, :, None] * c[:, None, :]
         )
-        return (jnp.stack(s_w), jnp.stack(s_v)), (m, m[:, None] * c, j_o)
+        return (s_w, s_v), (m, m[:, None] * c, j_o)
 
     def inertia_matrix(self, q: Array) -> Array:
         """H(q) of eq. (8), ``(n, n)`` [kg or kg m^2], by the composite-rigid-body algorithm.
