@@ -24,7 +24,7 @@ EARLY, LATE = (2.0, 3.0), (5.0, 6.0)  # windows whose peak velocities are compar
 GAP = LATE[0] - EARLY[0]
 
 
-def growth_and_abscissa(kv_ratio, taus, max_steps=16384):
+def growth_and_abscissa(kv_ratio, taus, max_steps=65536):
     plant = jd.paper_plant()
     q0 = jnp.asarray(jd.paper.PAPER_Q0)
     nvce = plant.motors.back_emf_gain()
