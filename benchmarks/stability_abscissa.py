@@ -67,7 +67,7 @@ def main(argv=None):
     for name, (A0, A1) in systems.items():
         A0, A1 = jnp.asarray(A0), jnp.asarray(A1)
         for N in (12, 16, 24):
-            sa = jax.jit(partial(st.spectral_abscissa, N=N))
+            sa = jax.jit(partial(st.spectral_abscissa, N=N, method=st.DenseGenerator()))
             ge = jax.jit(partial(generator_eigenvalues, N=N))
             t_sa = _best(sa, A0, A1, tau, repeats=args.repeats)
             t_eig = _best(ge, A0, A1, tau, repeats=args.repeats)
@@ -85,10 +85,11 @@ def main(argv=None):
     rows.append((f"tau chart, {args.chart_points} points, first call", t_first, "with compile"))
     accuracy = {}
     for name, (A0, A1) in systems.items():
-        ref = float(st.spectral_abscissa(A0, A1, tau, N=64))
+        dense = st.DenseGenerator()  # the dense solve at each N (the default would certify)
+        ref = float(st.spectral_abscissa(A0, A1, tau, N=64, method=dense))
         accuracy[name] = {"N=64": ref}
         for N in (8, 12, 16, 20, 24, 32, 48):
-            v = float(st.spectral_abscissa(A0, A1, tau, N=N))
+            v = float(st.spectral_abscissa(A0, A1, tau, N=N, method=dense))
             accuracy[name][f"N={N}"] = v
             rows.append(
                 (

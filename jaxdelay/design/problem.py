@@ -302,8 +302,9 @@ def _loss_jit(problem: DesignProblem, controller: AbstractController) -> Array:
 
 
 @eqx.filter_jit
-def _metrics_jit(problem: DesignProblem, controller, dt, trajectory):
-    """``(DesignMetrics, Newton converged, Newton residual norm)``."""
+def _metrics_jit(problem: DesignProblem, controller, dt, trajectory, spectrum=True):
+    """``(DesignMetrics, Newton converged, Newton residual norm)``; with ``spectrum=False`` the
+    abscissa is left NaN (``delay_sweep`` computes it for all delays at once, by continuation)."""
     sim = problem.simulate(controller, dt, throw=False)
     per_joint = {}
     for name, kind in (("tracking", Tracking), ("effort", Effort), ("voltage", VoltageExcess)):
@@ -312,7 +313,10 @@ def _metrics_jit(problem: DesignProblem, controller, dt, trajectory):
     checked = sim.q if per_joint["tracking"] is None else per_joint["tracking"]
     finite = jnp.all(jnp.isfinite(checked))
     lin = linearize(problem.loop(controller), warn=False)
-    sigma = spectral_abscissa(lin.A0, lin.A1, problem.tau, N=problem.N)
+    if spectrum:
+        sigma = spectral_abscissa(lin.A0, lin.A1, problem.tau, N=problem.N)
+    else:
+        sigma = jnp.full((), jnp.nan, dtype=lin.A0.dtype)
     th = _first(problem.terms, Theorem1Margin)
     th = None if th is None else th.result(lin, problem.tau)
     metrics = DesignMetrics(

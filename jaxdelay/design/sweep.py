@@ -39,12 +39,14 @@ from jaxdelay.design.parametrization import (
     parametrization_from_name,
 )
 from jaxdelay.design.pd import PDDesign, gain_arrays
-from jaxdelay.design.problem import DesignProblem
+from jaxdelay.design.problem import DesignProblem, _metrics_jit
+from jaxdelay.loop.linearization import linearize
 from jaxdelay.optimize import ScanResult
 from jaxdelay.stability import critical_delay, spectral_abscissa
 from jaxdelay.stability.charts import GainChart
+from jaxdelay.stability.root_continuation import continued_roots
 from jaxdelay.stability.spectrum import one_lapack_thread
-from jaxdelay.validate import check_chebyshev_degree, check_delay, check_grid
+from jaxdelay.validate import check_chebyshev_degree, check_delay, check_grid, check_static_float
 
 __all__ = [
     "DelaySweep",
@@ -155,24 +157,61 @@ class DelaySweep(eqx.Module):
 
 
 @eqx.filter_jit
-def _delay_metrics(problem, controller, taus, dt, sharding):
+def _delay_metrics(problem, controller, taus, dt, sharding, spectrum=True):
     trace_counts["delay_sweep"] += 1
-    return batched(lambda tau: problem.with_delay(tau).metrics(controller, dt), sharding)(taus)
+
+    def one(tau):
+        return _metrics_jit(problem.with_delay(tau), controller, dt, False, spectrum)[0]
+
+    return batched(one, sharding)(taus)
 
 
-def delay_sweep(problem, controller, taus, *, dt=None, N: int | None = None, shard: bool = True):
+@eqx.filter_jit
+def _linearized(problem, controller):
+    lin = linearize(problem.loop(controller), warn=False)
+    return lin.A0, lin.A1
+
+
+def _continued_abscissa(problem, controller, t: np.ndarray) -> np.ndarray:
+    """Abscissa at every delay of ``t`` by continuation along the sorted delays
+    (:func:`jaxdelay.stability.root_continuation.continued_roots`, global solves at degree
+    ``problem.N``); NaN everywhere if the linearisation is not finite."""
+    A0, A1 = (np.asarray(a) for a in _linearized(problem, controller))
+    if not (np.all(np.isfinite(A0)) and np.all(np.isfinite(A1))):
+        return np.full(t.shape, np.nan)
+    return continued_roots(A0, A1, t, 1, N=problem.N).abscissa
+
+
+def delay_sweep(
+    problem,
+    controller,
+    taus,
+    *,
+    dt=None,
+    N: int | None = None,
+    shard: bool = True,
+    continuation: bool = False,
+):
     """Every metric of :meth:`DesignProblem.metrics` at every delay, in one jitted, vmapped call.
 
     Args:
         problem: the problem (its own ``tau`` is ignored; the history buffer is sized for
             ``max(taus)``).  controller: the controller (deprecated: a PDDesign and gains).
         taus: ``(T,)`` delays [s] >= 0.  dt: simulation step (default the problem's).
-        N: Chebyshev degree (>= 4) of the abscissa; default the problem's ``N``. The
-            eigenvalue solve of size ``n (N + 1)`` is most of a sweep's time at the default
-            24; a smaller ``N`` is exact (every candidate is Newton-polished on the
+        N: Chebyshev degree (>= 4) of the abscissa's global solves; default the problem's
+            ``N``. A smaller ``N`` is exact (every candidate is Newton-polished on the
             characteristic equation) as long as it resolves the rightmost roots,
             ``|s tau| <~ 0.8 N`` (:mod:`jaxdelay.stability.spectrum`): compare two ``N``.
         shard: split the delays over all devices (:func:`batch_sharding`).
+        continuation: the abscissa along the sorted delays by root continuation (global
+            solves only where a root could be missed,
+            :mod:`jaxdelay.stability.root_continuation`), after the vmapped simulation,
+            instead of a certified solve per delay inside the vmap. The same abscissae (to
+            1e-14 on the paper loops); faster where the tracked roots are well separated (the
+            eq. (19) PD loop away from tau = 0: 2600 against 44 delays/s for the stability
+            part), slower where they form tight clusters that Newton cannot follow (the
+            ``design.py`` loop: five near-equal pairs; ``benchmarks/README.md``), hence off by
+            default.
 
     Returns:
         :class:`DelaySweep`; with a deprecated PDDesign the old dict ``{"tau": (T,), metric:
@@ -184,10 +223,16 @@ def delay_sweep(problem, controller, taus, *, dt=None, N: int | None = None, sha
     problem = problem.with_max_delay(float(t.max()))
     if N is not None:
         problem = dataclasses.replace(problem, N=check_chebyshev_degree("N", N))
+    if dt is not None:  # static in the compiled call, as in DesignProblem.metrics
+        dt = check_static_float("dt", dt, positive=True)
     sharding = batch_sharding() if shard else None
     placed, size = shard_batch(t, sharding)
     with one_lapack_thread():
-        metrics = to_host(_delay_metrics(problem, controller, placed, dt, sharding), size)
+        metrics = _delay_metrics(problem, controller, placed, dt, sharding, not continuation)
+        metrics = to_host(metrics, size)
+        if continuation:
+            sigma = _continued_abscissa(problem, controller, t)
+            metrics = eqx.tree_at(lambda m: (m.abscissa, m.stable), metrics, (sigma, sigma < 0))
     return {"tau": t, **metrics.to_dict()} if legacy else DelaySweep(t, metrics)
 
 

@@ -2,7 +2,10 @@
 
 * :func:`theorem1` -- the paper's Theorem 1 (eq. 23), both readings of Pi.
 * :func:`rightmost_roots`, :func:`spectral_abscissa` -- exact spectrum (pseudospectral generator
-  discretisation + Newton polish), differentiable by the implicit-function theorem.
+  discretisation + Newton polish), differentiable by the implicit-function theorem; by default
+  a certified small-degree solve (:class:`PolishedGenerator`), else the dense one
+  (:class:`DenseGenerator`). :func:`continued_roots` -- the same along a delay sweep, by root
+  continuation.
 * :func:`critical_delay` -- smallest delay at which stability is lost.
 * :func:`worst_case_growth`, :func:`fts` -- exact finite-time stability (worst-case growth of
   the solution operator) for initial functions bounded pointwise (:class:`SupNorm`, the paper's
@@ -19,6 +22,7 @@ from jaxdelay.stability.delay_margin import (
     CriticalDelayResult,
     critical_delay,
     critical_delay_info,
+    crossing_delays,
     deflate_structural_zeros,
 )
 from jaxdelay.stability.exact_fts import (
@@ -36,7 +40,10 @@ from jaxdelay.stability.exact_fts import (
     state_weight,
     worst_case_growth,
 )
+from jaxdelay.stability.polished_abscissa import PolishedGenerator
+from jaxdelay.stability.root_continuation import SweepRoots, continued_roots
 from jaxdelay.stability.spectrum import (
+    DenseGenerator,
     RootsResult,
     characteristic_matrix,
     generator_eigenvalues,
@@ -53,15 +60,20 @@ __all__ = [
     "M2",
     "Chebyshev",
     "CriticalDelayResult",
+    "DenseGenerator",
     "FTSResult",
     "MethodOfSteps",
+    "PolishedGenerator",
     "RadauSteps",
     "RootsResult",
     "SupNorm",
+    "SweepRoots",
     "Theorem1Result",
     "characteristic_matrix",
+    "continued_roots",
     "critical_delay",
     "critical_delay_info",
+    "crossing_delays",
     "deflate_structural_zeros",
     "fts",
     "fts_hinge",

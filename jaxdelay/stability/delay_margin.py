@@ -48,7 +48,7 @@ from jax import Array
 from jaxdelay.stability.spectrum import newton_step, root_diagnostics
 from jaxdelay.validate import check_system
 
-__all__ = ["CriticalDelayResult", "critical_delay", "critical_delay_info"]
+__all__ = ["CriticalDelayResult", "critical_delay", "critical_delay_info", "crossing_delays"]
 
 _Z0 = 0.3141592653 + 0.2718281828j  # generic shift for the Moebius substitution
 
@@ -178,9 +178,21 @@ def critical_delay_info(A0, A1) -> CriticalDelayResult:
     absc0 = float(np.max(eig0.real))
     if absc0 >= -1e3 * np.finfo(float).eps * scale:
         return CriticalDelayResult(0.0, np.nan, False, absc0, nz, (), "unstable_at_zero")
+    crossings = _crossings(B0, B1, scale)
+    if crossings is None:
+        return CriticalDelayResult(np.nan, np.nan, True, absc0, nz, (), "singular_pencil")
+    if not crossings:
+        return CriticalDelayResult(np.inf, np.nan, True, absc0, nz, (), "delay_independent")
+    tau_c, om_c, _ = crossings[0]
+    return CriticalDelayResult(float(tau_c), float(om_c), True, absc0, nz, tuple(crossings), "ok")
+
+
+def _crossings(B0, B1, scale):
+    """Verified imaginary-axis crossings ``[(tau_0, omega, direction)]`` of the deflated system,
+    sorted; ``None`` if the Kronecker pencil is singular."""
     zs = _unit_circle_z(B0, B1)
     if zs is None:
-        return CriticalDelayResult(np.nan, np.nan, True, absc0, nz, (), "singular_pencil")
+        return None
     crossings = []
     for z in zs:
         z = z / abs(z)
@@ -219,11 +231,32 @@ def critical_delay_info(A0, A1) -> CriticalDelayResult:
             abs(c[0] - u[0]) <= 1e-9 * u[0] and abs(c[1] - u[1]) <= 1e-9 * u[1] for u in unique
         ):
             unique.append(c)
-    crossings = unique
-    if not crossings:
-        return CriticalDelayResult(np.inf, np.nan, True, absc0, nz, (), "delay_independent")
-    tau_c, om_c, _ = crossings[0]
-    return CriticalDelayResult(float(tau_c), float(om_c), True, absc0, nz, tuple(crossings), "ok")
+    return unique
+
+
+def crossing_delays(A0, A1, tau_max: float, max_count: int = 4096) -> np.ndarray | None:
+    """Every delay in ``(0, tau_max]`` at which a root of eq. (21) is on the imaginary axis.
+
+    The crossing formula above: for each verified crossing ``(tau_0, omega)`` the delays
+    ``tau_0 + 2 pi j / omega``, ``j >= 0``; sorted, at most ``max_count`` (the smallest). Also
+    for systems unstable at ``tau = 0`` (whose :func:`critical_delay_info` is 0 and lists no
+    crossings). ``None`` if the Kronecker pencil is singular (the crossings are then unknown).
+    Roots at ``s = 0`` for every delay (structural zeros) are not crossings. NumPy, host only.
+    """
+    A0, A1 = check_system(A0, A1)
+    B0, B1, _ = deflate_structural_zeros(np.asarray(A0, float), np.asarray(A1, float))
+    if B0.shape[0] == 0:
+        return np.zeros(0)
+    crossings = _crossings(B0, B1, np.linalg.norm(B0, 2) + np.linalg.norm(B1, 2))
+    if crossings is None:
+        return None
+    out = []
+    for tau0, omega, _ in crossings:
+        j = np.arange(max_count)
+        t = tau0 + 2 * np.pi * j / omega
+        out.append(t[t <= tau_max])
+    out = np.sort(np.concatenate(out)) if out else np.zeros(0)
+    return out[:max_count]
 
 
 def _critical_delay_np(A0, A1):

@@ -53,11 +53,22 @@ tests). :mod:`jaxdelay.paper.printed_matrices` says what this means for the pape
 system.
 
 ``tau = 0`` reduces to ``eig(A0 + A1)`` (polished on ``det(sI - A0 - A1) = 0``).
+
+Methods (``method=``, static)
+-----------------------------
+:class:`DenseGenerator` is steps 1-3 at the caller's ``N``: one ``geev`` of size ``n (N + 1)``
+(20 ms for the paper robot at ``N = 24``). The default,
+:class:`~jaxdelay.stability.polished_abscissa.PolishedGenerator`, runs the same steps at
+degrees 6 and 12, accepts the answer where the two agree on the ``k`` rightmost roots (a
+certificate) and otherwise runs :class:`DenseGenerator` at ``N``: the same abscissae on the
+paper loops to 2e-11 at about a third of the cost (``benchmarks/README.md``). Sweeps over many
+delays: :mod:`jaxdelay.stability.root_continuation`.
 """
 
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 from functools import partial
 
 import equinox as eqx
@@ -69,14 +80,17 @@ from jax import Array
 from jaxdelay.validate import check_chebyshev_degree, check_delay, check_int, check_system
 
 __all__ = [
+    "DenseGenerator",
     "RootsResult",
     "chebyshev_nodes",
     "eigvals_one_at_a_time",
     "one_lapack_thread",
     "characteristic_matrix",
+    "dense_roots",
     "generator_matrix",
     "generator_eigenvalues",
     "newton_step",
+    "polish_candidates",
     "polish_root",
     "root_diagnostics",
     "rightmost_roots",
@@ -85,6 +99,10 @@ __all__ = [
 ]
 
 DEFAULT_N = 24
+#: the method of :func:`rightmost_roots_info` and the functions built on it when none is given;
+#: ``None`` means ``PolishedGenerator()`` (:mod:`jaxdelay.stability.polished_abscissa`, which
+#: imports this module); a ``DenseGenerator()`` here restores the dense solve everywhere
+DEFAULT_METHOD = None
 DEFAULT_NEWTON_ITERS = 30
 BACKWARD_TOL = 1e-12
 STEP_RTOL = 1e-8
@@ -145,6 +163,12 @@ def one_lapack_thread():
     except ImportError:  # pragma: no cover - threadpoolctl is a dependency; be lenient
         yield
         return
+    # threadpoolctl limits only the libraries already loaded, and JAX loads the OpenBLAS behind
+    # its LAPACK kernels (SciPy's) at its first LAPACK call: without this import, the first
+    # compiled call inside a fresh process ran with every BLAS thread (2.8 s instead of 60 ms
+    # for the 250 x 250 generator at a load of 5; benchmarks/README.md)
+    import scipy.linalg.cython_lapack  # noqa: F401
+
     with threadpool_limits(1, user_api="blas"):
         yield
 
@@ -272,8 +296,13 @@ class RootsResult(eqx.Module):
         abscissa: scalar, the real part of the rightmost converged root (NaN if none).
         unconverged_right: scalar bool, True if some polished candidate that failed the checks
             lies to the right of ``abscissa`` (then ``abscissa`` may be an underestimate).
-        candidates: ``(n (N + 1),)`` raw generator eigenvalues (unpolished), 1/s.
-        N: Chebyshev degree used (static).
+        candidates: ``(n (N + 1),)`` raw generator eigenvalues (unpolished), 1/s; with a
+            certified :class:`~jaxdelay.stability.polished_abscissa.PolishedGenerator` answer,
+            those of its small degree, padded with NaN.
+        N: Chebyshev degree of the dense method (static).
+        dense: scalar bool, True where the dense degree-``N`` solve produced the answer (always
+            with :class:`DenseGenerator`; with a ``PolishedGenerator`` where its certificate
+            failed).
     """
 
     roots: Array
@@ -285,22 +314,64 @@ class RootsResult(eqx.Module):
     unconverged_right: Array
     candidates: Array
     N: int = eqx.field(static=True)
+    dense: Array | None = None
 
 
 def _n_polish(k: int, n: int, total: int) -> int:
     return min(total, k + max(2 * n, 8))
 
 
-def _compute(A0, A1, tau, k, N, iters):
-    """Primal computation shared by the custom-JVP functions (no input checks)."""
-    n = A0.shape[0]
+def dense_roots(A0, A1, tau, k, N, iters):
+    """The dense method's primal computation (no input checks): every eigenvalue of the
+    degree-``N`` generator, the rightmost polished with ``iters`` Newton steps; the dict of
+    :func:`polish_candidates`."""
     cands = generator_eigenvalues(A0, A1, tau, N)
+    return polish_candidates(cands, A0, A1, tau, k, lambda c: polish_root(c, A0, A1, tau, iters))
+
+
+_compute = dense_roots
+
+
+@dataclasses.dataclass(frozen=True)
+class DenseGenerator:
+    """The dense method: all ``n (N + 1)`` eigenvalues of the degree-``N`` generator (one
+    ``geev``), the rightmost Newton-polished on the exact equation (steps 1-3 above). The
+    typed alternative is :class:`jaxdelay.stability.polished_abscissa.PolishedGenerator`."""
+
+    def compute(self, A0, A1, tau, k, N, iters, certify=None) -> dict:
+        return dict(dense_roots(A0, A1, tau, k, N, iters), dense=jnp.asarray(True))
+
+
+def _method(method):
+    """``method`` checked; ``None`` is :data:`DEFAULT_METHOD`."""
+    from jaxdelay.stability.polished_abscissa import PolishedGenerator
+
+    if method is None:
+        return DEFAULT_METHOD if DEFAULT_METHOD is not None else PolishedGenerator()
+    if not isinstance(method, DenseGenerator | PolishedGenerator):
+        raise ValueError(
+            "method must be a DenseGenerator() or a PolishedGenerator(...); got "
+            f"{type(method).__name__}"
+        )
+    return method
+
+
+def polish_candidates(cands, A0, A1, tau, k, polish, m=None):
+    """Polish the ``m`` rightmost of ``cands`` with ``polish(c) -> (s, last_step)``, check,
+    de-duplicate and sort them (steps 2-3 of the module docstring).
+
+    ``m`` defaults to ``k + max(2 n, 8)`` (at most ``len(cands)``). Returns the dict of
+    :func:`rightmost_roots_info`'s fields plus ``v``, ``w``, ``den`` (null vectors and IFT
+    denominator of each returned root). Shared by the dense solve here and
+    :mod:`jaxdelay.stability.polished_abscissa`.
+    """
+    n = A0.shape[0]
     total = cands.shape[0]
-    m = _n_polish(k, n, total)
+    m = _n_polish(k, n, total) if m is None else min(m, total)
     key = jnp.where(jnp.isnan(cands.real), -jnp.inf, cands.real)
     idx = jnp.argsort(-key)[:m]
     start = cands[idx]
-    s, step = jax.vmap(lambda c: polish_root(c, A0, A1, tau, iters))(start)
+    s, step = jax.vmap(polish)(start)
     nA0, nA1 = _norm2(A0), _norm2(A1)
     rel_sv, v, w, den = jax.vmap(lambda z: root_diagnostics(z, A0, A1, tau, nA0, nA1))(s)
     resid = rel_sv[:, -1]
@@ -353,9 +424,9 @@ def _root_tangent(s, v, w, den, A1, tau, dA0, dA1, dtau):
     return num / den
 
 
-@partial(jax.custom_jvp, nondiff_argnums=(3, 4, 5))
-def _roots_core(A0, A1, tau, k, N, iters):
-    out = _compute(A0, A1, tau, k, N, iters)
+@partial(jax.custom_jvp, nondiff_argnums=(3, 4, 5, 6))
+def _roots_core(A0, A1, tau, k, N, iters, method):
+    out = method.compute(A0, A1, tau, k, N, iters)
     return out["roots"], _aux(out)
 
 
@@ -368,14 +439,15 @@ def _aux(out):
         out["abscissa"],
         out["unconverged_right"],
         out["candidates"],
+        out["dense"],
     )
 
 
 @_roots_core.defjvp
-def _roots_core_jvp(k, N, iters, primals, tangents):
+def _roots_core_jvp(k, N, iters, method, primals, tangents):
     A0, A1, tau = primals
     dA0, dA1, dtau = tangents
-    out = _compute(A0, A1, tau, k, N, iters)
+    out = method.compute(A0, A1, tau, k, N, iters)
     ds = jax.vmap(lambda s, v, w, den: _root_tangent(s, v, w, den, A1, tau, dA0, dA1, dtau))(
         out["roots"], out["v"], out["w"], out["den"]
     )
@@ -385,7 +457,7 @@ def _roots_core_jvp(k, N, iters, primals, tangents):
     return (out["roots"], aux), (ds, aux_t)
 
 
-_roots_jit = jax.jit(_roots_core, static_argnums=(3, 4, 5))
+_roots_jit = jax.jit(_roots_core, static_argnums=(3, 4, 5, 6))
 
 
 def _zero_tangent(x):
@@ -402,6 +474,7 @@ def rightmost_roots_info(
     *,
     N: int = DEFAULT_N,
     newton_iters: int = DEFAULT_NEWTON_ITERS,
+    method=None,
 ) -> RootsResult:
     """The ``k`` rightmost characteristic roots of eq. (21) with residuals and flags.
 
@@ -410,7 +483,10 @@ def rightmost_roots_info(
         tau: delay (s), scalar >= 0.
         k: number of roots (static), ``1 <= k <= n (N + 1)``.
         N: Chebyshev degree of the generator discretisation (static).
-        newton_iters: Newton iterations per candidate (static).
+        newton_iters: Newton iterations per candidate of the dense solve (static).
+        method: :class:`DenseGenerator` or
+            :class:`~jaxdelay.stability.polished_abscissa.PolishedGenerator` (static; default
+            :data:`DEFAULT_METHOD`).
 
     Returns:
         :class:`RootsResult`. ``roots`` are differentiable (implicit-function theorem).
@@ -421,8 +497,8 @@ def rightmost_roots_info(
     n = A0.shape[0]
     k = check_int("k", k, 1, n * (N + 1))
     newton_iters = check_int("newton_iters", newton_iters, 0)
-    roots, aux = _roots_jit(A0, A1, tau, k, N, newton_iters)
-    conv, resid, step, simple, absc, unc, cands = aux
+    roots, aux = _roots_jit(A0, A1, tau, k, N, newton_iters, _method(method))
+    conv, resid, step, simple, absc, unc, cands, dense = aux
     return RootsResult(
         roots=roots,
         converged=conv,
@@ -433,11 +509,12 @@ def rightmost_roots_info(
         unconverged_right=unc,
         candidates=cands,
         N=N,
+        dense=dense,
     )
 
 
 def rightmost_roots(
-    A0: Array, A1: Array, tau: float | Array, k: int = 6, *, N: int = DEFAULT_N
+    A0: Array, A1: Array, tau: float | Array, k: int = 6, *, N: int = DEFAULT_N, method=None
 ) -> Array:
     """The ``k`` rightmost characteristic roots of eq. (21), ``(k,)`` complex (1/s).
 
@@ -445,18 +522,23 @@ def rightmost_roots(
     ``nan + nan j``; use :func:`rightmost_roots_info` for residuals and convergence flags.
     Differentiable with respect to ``A0``, ``A1`` and ``tau`` (simple roots).
     """
-    info = rightmost_roots_info(A0, A1, tau, k, N=N)
+    info = rightmost_roots_info(A0, A1, tau, k, N=N, method=method)
     return jnp.where(info.converged, info.roots, jnp.nan + 1j * jnp.nan)
 
 
-def spectral_abscissa(A0: Array, A1: Array, tau: float | Array, *, N: int = DEFAULT_N) -> Array:
+def spectral_abscissa(
+    A0: Array, A1: Array, tau: float | Array, *, N: int = DEFAULT_N, method=None
+) -> Array:
     """Spectral abscissa ``max Re s`` over the characteristic roots of eq. (21) (1/s).
 
     Computed as the real part of the rightmost converged polished root; NaN if no candidate
-    converged. The system is exponentially stable iff the result is < 0. Differentiable with
-    respect to ``A0``, ``A1`` and ``tau`` through the implicit-function theorem wherever the
-    rightmost root is simple (a complex pair is fine: both members have the same real part and
-    the same real-part derivative); at a multiple rightmost root the derivative is NaN.
+    converged. ``method``: :class:`DenseGenerator` or
+    :class:`~jaxdelay.stability.polished_abscissa.PolishedGenerator` (default; see
+    :func:`rightmost_roots_info`). The system is exponentially stable iff the result is < 0.
+    Differentiable with respect to ``A0``, ``A1`` and ``tau`` through the implicit-function
+    theorem wherever the rightmost root is simple (a complex pair is fine: both members have the
+    same real part and the same real-part derivative); at a multiple rightmost root the
+    derivative is NaN.
     """
-    info = rightmost_roots_info(A0, A1, tau, 1, N=N)
+    info = rightmost_roots_info(A0, A1, tau, 1, N=N, method=method)
     return jnp.where(info.converged[0], info.roots[0].real, jnp.nan)
