@@ -5,12 +5,14 @@ robot weight:
 
 * cost of one :func:`~jaxdelay.stability.fts` (sup norm: the fundamental matrix segment by
   segment, the polished horizon and the maximiser) on [0, 1] s and [0, 10] s against one
-  :func:`~jaxdelay.stability.spectral_abscissa` call (N = 24), same loop, same process, and its
-  compile time; beside it the M2 norm's stacked method of steps (cost ~ (t_max / tau)^2);
+  :func:`~jaxdelay.stability.spectral_abscissa` call (the default polished path, and the dense
+  N = 24 generator the goal was first set against), same loop, same process, and its compile
+  time; beside it the M2 norm on the same collocation (``m2_collocation``) and on the stacked
+  method of steps (cost ~ (t_max / tau)^2);
 * convergence: sup-norm G at a few times on the default mesh and the refined one.
 
-Writes ``benchmarks/results/fts.json`` and prints a table. ``--quick`` leaves out the M2 cost
-on [0, 10] s.
+Writes ``benchmarks/results/fts.json`` and prints a table. ``--quick`` leaves out the stacked
+M2 cost on [0, 10] s.
 
     python benchmarks/fts.py [--repeats 3] [--quick]
 """
@@ -58,15 +60,21 @@ def main(argv=None):
     for name, (A0, A1, nz) in loops.items():
         R = st.state_weight(AMPLITUDE, BANDWIDTH, controller_states=nz)
         A0, A1 = jnp.asarray(A0), jnp.asarray(A1)
-        a = jax.jit(partial(st.spectral_abscissa, N=24))
-        _, c_a = timed(lambda a=a, A0=A0, A1=A1: jax.block_until_ready(a(A0, A1, tau)))
-        t_a = best_time(
-            lambda a=a, A0=A0, A1=A1: jax.block_until_ready(a(A0, A1, tau)), args.repeats
-        )
-        cases = [("sup", st.SupNorm(), st.RadauSteps()), ("M2", st.M2(), st.MethodOfSteps())]
+        abscissae = {}
+        for kind, method in (("polished", None), ("dense", st.DenseGenerator())):
+            a = jax.jit(partial(st.spectral_abscissa, N=24, method=method))
+            run_a = lambda a=a, A0=A0, A1=A1: jax.block_until_ready(a(A0, A1, tau))  # noqa: E731
+            _, compile_a = timed(run_a)
+            abscissae[kind] = (best_time(run_a, args.repeats), compile_a)
+        (t_a, c_a), (t_dense, _) = abscissae["polished"], abscissae["dense"]
+        cases = [
+            ("sup", st.SupNorm(), st.RadauSteps()),
+            ("M2", st.M2(), st.RadauSteps()),
+            ("M2 stacked", st.M2(), st.MethodOfSteps()),
+        ]
         for label, norm, method in cases:
             for t_max in (1.0, 10.0):
-                if args.quick and label == "M2" and t_max > 1.0:
+                if args.quick and label == "M2 stacked" and t_max > 1.0:
                     continue
 
                 def f(A0, A1, norm=norm, method=method, t_max=t_max, R=R):
@@ -82,12 +90,14 @@ def main(argv=None):
                 cost[key] = {
                     "fts_s": t_f, "fts_compile_s": c_f, "abscissa_s": t_a,
                     "abscissa_compile_s": c_a, "ratio": t_f / t_a,
+                    "dense_abscissa_s": t_dense, "ratio_dense": t_f / t_dense,
                 }  # fmt: skip
                 rows.append(
                     (
                         f"cost {key}",
-                        f"fts {t_f * 1e3:.0f} ms (compile {c_f:.1f} s), abscissa N=24 "
-                        f"{t_a * 1e3:.0f} ms, ratio {t_f / t_a:.2f}",
+                        f"fts {t_f * 1e3:.0f} ms (compile {c_f:.1f} s); abscissa polished "
+                        f"{t_a * 1e3:.1f} ms (ratio {t_f / t_a:.1f}), dense N=24 "
+                        f"{t_dense * 1e3:.0f} ms (ratio {t_f / t_dense:.1f})",
                     )
                 )
         ts = np.array([1e-7, 1e-6, 1e-3, 0.1, 0.3, 0.5, 0.95])

@@ -343,7 +343,7 @@ def test_state_weight_layout_and_errors():
     with pytest.raises(ValueError, match="steps_per_delay"):
         MethodOfSteps(steps_per_delay=24)
     with pytest.raises(ValueError, match="at most 400"):
-        fts(jnp.eye(2), jnp.eye(2), 1e-3, 1.0, 2.0, norm=M2(), t_max=1.0)
+        fts(jnp.eye(2), jnp.eye(2), 1e-3, 1.0, 2.0, norm=M2(), t_max=1.0, method=MethodOfSteps())
     with pytest.raises(ValueError, match="segments"):
         m2_margin = jax.jit(
             lambda t: fts(-jnp.eye(1), jnp.eye(1), t, 1.0, 2.0, norm=M2(), t_max=1.0).margin

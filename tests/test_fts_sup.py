@@ -540,8 +540,6 @@ def test_refined_mesh_agrees_on_the_stiff_learned_loop():
 def test_input_errors_name_the_parameter():
     eye = jnp.eye(2)
     with pytest.raises(ValueError, match="method"):
-        fts(-eye, eye, 0.1, 1.0, 2.0, norm=M2(), method=RadauSteps())
-    with pytest.raises(ValueError, match="method"):
         worst_case_growth(-eye, eye, 0.1, [0.1], norm=SupNorm(), method=MethodOfSteps())
     with pytest.raises(ValueError, match="norm"):
         fts(-eye, eye, 0.1, 1.0, 2.0, norm="sup")

@@ -270,9 +270,9 @@ class FTSMargin(AbstractLinearizationTerm):
             definite ``(m, m)``, or None for the identity.  weight: >= 0.
         norm: :class:`jaxdelay.stability.SupNorm` (default; the paper's Definition 3) or
             :class:`jaxdelay.stability.M2`.
-        method: the norm's method (default :class:`jaxdelay.stability.RadauSteps` for the sup
-            norm, :class:`jaxdelay.stability.MethodOfSteps` for M2); under ``vmap`` over the
-            delay give it ``segments >= horizon / tau``.
+        method: the norm's method (default :class:`jaxdelay.stability.RadauSteps`; for M2 also
+            :class:`jaxdelay.stability.MethodOfSteps` or :class:`jaxdelay.stability.Chebyshev`);
+            under ``vmap`` over the delay give it ``segments >= horizon / tau``.
         sharpness: ``p > 0`` of the smooth hinge, or None for the exact one (static).
     """
 
@@ -315,7 +315,8 @@ class FTSMargin(AbstractLinearizationTerm):
             raise ValueError(
                 f"FTSMargin.norm must be SupNorm() or M2(...); got {type(norm).__name__}"
             )
-        allowed = (RadauSteps,) if isinstance(norm, SupNorm) else (MethodOfSteps, Chebyshev)
+        sup = isinstance(norm, SupNorm)
+        allowed = (RadauSteps,) if sup else (RadauSteps, MethodOfSteps, Chebyshev)
         method = allowed[0]() if method is None else method
         if not isinstance(method, allowed):
             names = " or ".join(f"{c.__name__}(...)" for c in allowed)

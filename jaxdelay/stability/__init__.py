@@ -10,7 +10,8 @@
 * :func:`worst_case_growth`, :func:`fts` -- exact finite-time stability (worst-case growth of
   the solution operator) for initial functions bounded pointwise (:class:`SupNorm`, the paper's
   Definition 3; the fundamental matrix segment by segment, :class:`RadauSteps`) or in the
-  Hilbert norm of M2 (:class:`M2`; :class:`MethodOfSteps` or :class:`Chebyshev`).
+  Hilbert norm of M2 (:class:`M2`; :class:`RadauSteps` too, or :class:`MethodOfSteps`,
+  :class:`Chebyshev`).
 
 Modules are named for what they hold (``theorem1_condition``: Theorem 1; ``exact_fts``: the
 exact finite-time growth; ``delay_margin``: the critical delay) so that the functions

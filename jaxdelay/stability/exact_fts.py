@@ -29,11 +29,16 @@ Two norms of the initial function, chosen by a typed ``norm`` argument:
   ``||phi||^2 = |phi(0)|_R^2 + (kappa / tau) int_{-tau}^0 |phi(s)|_R^2 ds``; ``G`` is the
   *squared* ratio (``G < beta / alpha`` with ``alpha``, ``beta`` bounds on squared norms). It
   admits history spikes of width ``1 / |a22|`` at little cost, which stiff loops amplify: the
-  loops with delayed velocity feedback are M2-FTS for femtoseconds only. Methods:
-  :class:`MethodOfSteps` (default; the closed-form Gramian ``G = lambda_max(L [X R^-1 X^T +
-  (tau/kappa) int X A1 R^-1 A1^T X^T du] L^T)`` with ``X`` exact by stacked block-Toeplitz
-  exponentials, :mod:`jaxdelay.stability.fundamental_gramian`; cost ``(t_max / tau)^2``) or
-  :class:`Chebyshev` (the pseudospectral generator; not converged on stiff loops).
+  loops with delayed velocity feedback are M2-FTS for femtoseconds only. ``G`` is the top
+  eigenvalue of the Gramian ``L^T [X R^-1 X^T + (tau/kappa) int X A1 R^-1 A1^T X^T du] L``.
+  Methods: :class:`RadauSteps` (default; ``X`` collocated as for the sup norm, the window
+  integral by the Radau quadrature on the stages, cost linear in ``t_max``, the horizon polished:
+  :mod:`jaxdelay.stability.m2_collocation`), :class:`MethodOfSteps` (``X`` by stacked
+  block-Toeplitz exponentials, :mod:`jaxdelay.stability.fundamental_gramian`; cost ``(t_max /
+  tau)^2``, the horizon interpolated on its grid) or :class:`Chebyshev` (the pseudospectral
+  generator; not converged on stiff loops). On the learned paper loop RadauSteps agrees with
+  its refinement to 2e-11 where MethodOfSteps' default mesh is 8e-8 off, and [0, 10 s] costs
+  a third.
 
 M2 gives only a sufficient condition for Definition 3 (``||phi||_M2^2 <= (1 + kappa) sup_s
 |phi(s)|_R^2``), and a loose one on stiff loops, through the spikes it admits:
@@ -61,7 +66,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax import Array
 
-from jaxdelay.stability import chebyshev_growth, fundamental_gramian, sup_growth
+from jaxdelay.stability import chebyshev_growth, fundamental_gramian, m2_collocation, sup_growth
 from jaxdelay.stability.chebyshev_growth import clenshaw_curtis_weights
 from jaxdelay.stability.fundamental_collocation import RadauSteps, check_resolution
 from jaxdelay.stability.fundamental_gramian import MethodOfSteps
@@ -174,8 +179,7 @@ def _weight_factor(weight, n: int) -> Array:
 
 
 def _norm_and_method(norm, method):
-    """Check the pair and fill in the defaults: ``SupNorm`` with ``RadauSteps``, ``M2`` with
-    ``MethodOfSteps``."""
+    """Check the pair and fill in the default method, ``RadauSteps``."""
     norm = SupNorm() if norm is None else norm
     if isinstance(norm, SupNorm):
         method = RadauSteps() if method is None else method
@@ -184,10 +188,10 @@ def _norm_and_method(norm, method):
                 f"norm=SupNorm() takes method=RadauSteps(...); got {type(method).__name__}"
             )
     elif isinstance(norm, M2):
-        method = MethodOfSteps() if method is None else method
-        if not isinstance(method, MethodOfSteps | Chebyshev):
+        method = RadauSteps() if method is None else method
+        if not isinstance(method, MethodOfSteps | RadauSteps | Chebyshev):
             raise ValueError(
-                "norm=M2(...) takes method=MethodOfSteps(...) or Chebyshev(...); got "
+                "norm=M2(...) takes method=MethodOfSteps(...), RadauSteps(...) or Chebyshev(...); got "
                 f"{type(method).__name__}"
             )
     else:
@@ -251,8 +255,8 @@ def worst_case_growth(
             (``G = sup |x(t)|_R^2 / ||phi||^2``).
         weight: ``R``: ``None`` (identity), ``(n,)`` diagonal or ``(n, n)`` SPD (see
             :func:`state_weight` for the robot default).
-        method: :class:`RadauSteps` for the sup norm; :class:`MethodOfSteps` (default) or
-            :class:`Chebyshev` for M2.
+        method: :class:`RadauSteps` (default), or for M2 also :class:`MethodOfSteps` or
+            :class:`Chebyshev`.
 
     Returns:
         ``(K,)`` values of ``G`` (dimensionless), differentiable in ``A0``, ``A1``, ``tau``.
@@ -267,6 +271,8 @@ def worst_case_growth(
         return _sup_at(A0, A1, tau, ts, W, method)
     if isinstance(method, Chebyshev):
         return _chebyshev_at(A0, A1, tau, ts, W, norm.history_weight, method.N)
+    if isinstance(method, RadauSteps):
+        return _m2_collocation_at(A0, A1, tau, ts, W, norm.history_weight, method)
     return _steps_at(A0, A1, tau, ts, W, norm.history_weight, method)
 
 
@@ -274,6 +280,12 @@ def worst_case_growth(
 def _sup_at(A0, A1, tau, ts, W, method):
     grid = sup_growth.growth_grid(A0, A1, tau, W, method)
     return sup_growth.growth_at(tau, ts, grid, method)
+
+
+@eqx.filter_jit
+def _m2_collocation_at(A0, A1, tau, ts, Lt, history_weight, method):
+    grid = m2_collocation.growth_grid(A0, A1, tau, Lt, history_weight, method)
+    return m2_collocation.growth_at(tau, ts, grid, method, history_weight)
 
 
 @eqx.filter_jit
@@ -412,8 +424,8 @@ def fts(
         norm: :class:`SupNorm` (default, Definition 3) or :class:`M2`.
         weight: ``R`` (``None``, ``(n,)`` or ``(n, n)``).  t_max: grid end [s] > 0 (static).
         t_final: the margin is taken over ``[0, t_final]`` (default ``t_max``; <= ``t_max``).
-        method: :class:`RadauSteps` (sup norm); :class:`MethodOfSteps` (default) or
-            :class:`Chebyshev` (M2).
+        method: :class:`RadauSteps` (default), or for M2 also :class:`MethodOfSteps` or
+            :class:`Chebyshev`.
 
     Returns:
         :class:`FTSResult`; ``jit``/``vmap``/``grad``-able in the arrays (``t_max``, the norm and
@@ -480,6 +492,9 @@ def _grid(A0, A1, tau, W, norm, t_max, method, rows=False):
         grid = chebyshev_growth.growth_grid(
             A0, A1, tau, W, norm.history_weight, t_max, method.n_times, method.N
         )
+        return grid.ts, grid.growth
+    if isinstance(method, RadauSteps):
+        grid = m2_collocation.growth_grid(A0, A1, tau, W, norm.history_weight, method)
         return grid.ts, grid.growth
     grid = fundamental_gramian.growth_grid(A0, A1, tau, W, norm.history_weight, t_max, method)
     return grid.ts.reshape(-1), grid.growth.reshape(-1)
@@ -603,6 +618,8 @@ def _fts_ode_sup(A0, A1, alpha, beta, W, t_final, t_max):
 @eqx.filter_jit
 def _fts_m2(A0, A1, tau, alpha, beta, Lt, t_final, norm, t_max, method):
     history_weight = norm.history_weight
+    if isinstance(method, RadauSteps):
+        return _fts_m2_collocation(A0, A1, tau, alpha, beta, Lt, t_final, t_max, method, norm)
     if isinstance(method, Chebyshev):
         grid = chebyshev_growth.growth_grid(
             A0, A1, tau, Lt, history_weight, t_max, method.n_times, method.N
@@ -633,6 +650,43 @@ def _fts_m2(A0, A1, tau, alpha, beta, Lt, t_final, norm, t_max, method):
         growth=growth,
         t_worst=ts[k],
         growth_worst=growth[k],
+        worst_row=jnp.asarray(-1),
+        unresolved_kinks=jnp.asarray(0),
+        phi_zero=phi_zero,
+        phi_nodes=phi_nodes,
+        s_nodes=s_nodes,
+    )
+
+
+def _fts_m2_collocation(A0, A1, tau, alpha, beta, Lt, t_final, t_max, method, norm):
+    """M2 on the collocated fundamental matrix: grid, polished horizon and the maximiser at
+    ``t_worst``, as :func:`_fts_sup`."""
+    kappa = norm.history_weight
+    grid = m2_collocation.growth_grid(A0, A1, tau, Lt, kappa, method)
+    ts, growth = grid.ts, grid.growth
+    level = jnp.log(beta / alpha)
+    log_g, k_cross, any_above, margin, k_max = _summary(ts, growth, level, t_max, t_final)
+
+    def excess(t):
+        gram, V, step = m2_collocation.gram_at(tau, t, grid, method, kappa)
+        g = jnp.maximum(jnp.linalg.eigvalsh(gram)[-1], jnp.finfo(A0.dtype).tiny)
+        return jnp.log(g) - level, (gram, V, step)
+
+    horizon, t_worst, log_worst, (gram, V, step) = _horizon_and_worst(
+        excess, ts, log_g, level, k_cross, any_above, k_max
+    )
+    phi_zero, s_nodes, phi_nodes = m2_collocation.maximiser(
+        tau, jax.lax.stop_gradient(t_worst), grid, method, kappa, gram, V, step
+    )
+    covered = method.segments * tau >= t_max * (1.0 - 1e-12)
+    horizon, margin = (jnp.where(covered, v, jnp.nan) for v in (horizon, margin))
+    return FTSResult(
+        horizon=horizon,
+        margin=margin,
+        ts=ts,
+        growth=growth,
+        t_worst=t_worst,
+        growth_worst=jnp.exp(log_worst),
         worst_row=jnp.asarray(-1),
         unresolved_kinks=jnp.asarray(0),
         phi_zero=phi_zero,
