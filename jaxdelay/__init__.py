@@ -5,16 +5,31 @@ from jaxdelay.loop.closed_loop import ClosedLoop, Simulation, simulate
 from jaxdelay.loop.linearization import Linearization, linearize
 from jaxdelay.model import DCMotors, OpenChain, Plant
 from jaxdelay.paper import paper_plant
-from jaxdelay.solver import RESULTS, Solution, SolverFailedError, solve_dde
+from jaxdelay.solver import (
+    RESULTS,
+    AbstractDelay,
+    ConstantDelay,
+    PiecewiseConstantDelay,
+    SampleAndHold,
+    SmoothDelay,
+    Solution,
+    SolverFailedError,
+    solve_dde,
+)
 
 __all__ = [
+    "AbstractDelay",
     "ClosedLoop",
+    "ConstantDelay",
     "DCMotors",
     "Linearization",
     "OpenChain",
+    "PiecewiseConstantDelay",
     "Plant",
     "RESULTS",
+    "SampleAndHold",
     "Simulation",
+    "SmoothDelay",
     "Solution",
     "SolverFailedError",
     "control",

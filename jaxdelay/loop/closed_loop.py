@@ -22,7 +22,7 @@ from jax import Array
 from jaxdelay.control.base import AbstractController
 from jaxdelay.model.plant import Plant, join_state, split_state
 from jaxdelay.reference.base import AbstractReference
-from jaxdelay.solver import solve_dde
+from jaxdelay.solver import AbstractDelay, solve_dde
 from jaxdelay.solver.memory import (
     MAX_FIXED_STEPS,
     adaptive_estimate,
@@ -144,7 +144,10 @@ def simulate(
 
     Args:
         plant, controller, reference: the loop's parts.
-        tau: latency of the measured state [s], >= 0 (may be traced).
+        tau: latency of the measured state [s], >= 0 (may be traced), or a time-varying delay
+            ``tau(t)`` (:class:`jaxdelay.SampleAndHold`, :class:`jaxdelay.PiecewiseConstantDelay`,
+            :class:`jaxdelay.SmoothDelay`; see :mod:`jaxdelay.solver.delays`); then
+            ``Simulation.tau`` is the delay at each output time.
         t1: final time [s].
         dt: ``None`` (default): adaptive Rodas4 (L-stable, order 4, error-controlled by
             ``rtol`` / ``atol``, stepping onto the reference's jump times and their echoes
@@ -258,7 +261,10 @@ def _check_memory(loop: ClosedLoop, tau, t1, dt, max_delay, saveat, max_steps) -
         estimate = adaptive_estimate(ny, max_steps, saved, per_point=per_point)
         what = f"simulate with max_steps = {max_steps} (state size {ny}, {saved} saved times)"
     else:
-        delay = max_delay if max_delay is not None else tau if is_concrete(tau) else None
+        if isinstance(tau, AbstractDelay):  # its bound sizes the history
+            delay = max(tau.max_delay, max_delay if isinstance(max_delay, int | float) else 0.0)
+        else:
+            delay = max_delay if max_delay is not None else tau if is_concrete(tau) else None
         if not isinstance(dt, int | float) or not 0.0 < dt <= t1 or delay is None:
             return
         delay = float(np.asarray(delay))

@@ -51,7 +51,7 @@ import jax.numpy as jnp
 from .rodas4 import RODAS4, RosenbrockTableau, rosenbrock_step, stage_times
 from .solution import RESULTS, DenseSolution
 
-__all__ = ["adaptive_solve", "next_breakpoint"]
+__all__ = ["adaptive_solve", "next_breakpoint", "next_scheduled_breakpoint"]
 
 _SAFETY = 0.9
 _FACTOR_MIN = 0.2
@@ -88,6 +88,20 @@ def next_breakpoint(t, t1, tau, sources, source_is_jump):
     is_jump = jnp.any(is_jump & (jax.lax.stop_gradient(candidate) <= first + (reached - t)))
     at_end = t1 <= first
     return jnp.where(at_end, t1, first), is_jump & ~at_end
+
+
+def next_scheduled_breakpoint(t, t1, times, is_jump):
+    """The first of the sorted breakpoint ``times`` after ``t`` (a time-varying delay's schedule,
+    :func:`jaxdelay.solver.delays.breakpoint_schedule`, which ends with ``t1``), and whether it is
+    a jump of ``f``. Returns ``(time, is_jump)`` as :func:`next_breakpoint` does."""
+    # a breakpoint within rounding of t has been reached (as in next_breakpoint)
+    reached = t + 1e-13 * jnp.maximum(jnp.abs(t), 1.0)
+    # compare_all: one vectorised comparison instead of a loop of bisection steps
+    method = "compare_all" if times.shape[0] <= 4096 else "scan"
+    i = jnp.searchsorted(times, jax.lax.stop_gradient(reached), side="right", method=method)
+    i = jnp.minimum(i, times.shape[0] - 1)
+    first = jnp.minimum(times[i], t1)
+    return first, is_jump[i] & (first < t1)
 
 
 class _State(eqx.Module):
@@ -151,8 +165,31 @@ def adaptive_solve(
     dt0=None,
     divergence_bound: float = float("inf"),
     tableau: RosenbrockTableau = RODAS4,
+    loop_kind: str = "checkpointed",
+    delay=None,
+    schedule=None,
 ) -> AdaptiveOutput:
-    """The adaptive loop (see the module docstring); call it inside ``jit``."""
+    """The adaptive loop (see the module docstring); call it inside ``jit``.
+
+    ``loop_kind``: the ``equinox.internal.while_loop`` kind; ``"checkpointed"`` (reverse mode,
+    no forward mode) or ``"lax"`` (forward mode, ``jax.jvp``/``jax.jacfwd``; no reverse mode):
+    see :mod:`jaxdelay.solver.adaptive_gradient`.
+
+    A time-varying delay: ``delay`` (a :class:`~jaxdelay.solver.delays.AbstractDelay`) gives the
+    delayed times ``t - tau(t)``, ``tau`` is then its lower bound ``tau_min > 0`` (the step bound
+    ``h <= tau_min`` keeps every delayed time in a completed step), and ``schedule``, a pair
+    ``(times, is_jump)`` of sorted arrays ending with ``t1``, replaces the echoes ``t_j + k tau``
+    as the breakpoints (``jump_times`` are then already in it). ``delay=None``: the constant delay
+    ``tau``, exactly as before.
+    """
+    if delay is None:
+
+        def delayed_time(s):
+            return s - tau
+
+    else:
+        delayed_time = delay.delayed_time
+        sched_times, sched_jump = schedule
     dtype = jnp.result_type(tau)
     x0 = jnp.asarray(past(jnp.asarray(t0, dtype)), dtype)
     n = x0.shape[0]
@@ -175,12 +212,13 @@ def adaptive_solve(
         t, x, steps = state.t, state.x, state.steps
 
         # --- f, df/dx and df/dt at (t, x) ------------------------------------------------
-        step_of_t = steps.step_of(t - tau)  # the step holding the delayed time of stage 0
+        # the step holding the delayed time of stage 0
+        step_of_t = steps.step_of(delayed_time(t))
 
         def f_of_state_time(z, tt):
             # the delayed state moves with t (through the history) but not with x, except
             # for tau == 0, where it is the state itself
-            xd = delayed(steps, tt - tau, z, step_of_t)
+            xd = delayed(steps, delayed_time(tt), z, step_of_t)
             return vector_field(tt, z, jnp.where(no_delay, z, xd), args)
 
         # one batched JVP (the vector field is traced once for all three)
@@ -196,7 +234,10 @@ def adaptive_solve(
             h = jnp.where(first, jax.lax.stop_gradient(h_first), h)
         proposed = h
         h = jnp.where(no_delay, h, jnp.minimum(h, tau))
-        next_bp, next_is_jump = next_breakpoint(t, t1a, tau, sources, source_is_jump)
+        if delay is None:
+            next_bp, next_is_jump = next_breakpoint(t, t1a, tau, sources, source_is_jump)
+        else:
+            next_bp, next_is_jump = next_scheduled_breakpoint(t, t1a, sched_times, sched_jump)
         on_bp = jax.lax.stop_gradient(next_bp - t <= h * (1.0 + 1e-8))
         # the controller's choice is not differentiated, but a step that lands on a breakpoint
         # t_j + k tau moves with it, so the mesh follows the kinks it was built to resolve
@@ -210,11 +251,11 @@ def adaptive_solve(
         # --- one Rodas4 step -----------------------------------------------------------
         # the steps holding the delayed times of the later stages, in one vectorised search
         # (one search per stage, inside the stage loop, made the common case 10-25 % slower)
-        later = steps.step_of(stage_times(tableau, t, h, end_stage_time)[1:] - tau)
+        later = steps.step_of(delayed_time(stage_times(tableau, t, h, end_stage_time)[1:]))
         query_steps = jnp.concatenate([step_of_t[None], later])
 
         def stage_field(i, ts, xs):
-            return vector_field(ts, xs, delayed(steps, ts - tau, xs, query_steps[i]), args)
+            return vector_field(ts, xs, delayed(steps, delayed_time(ts), xs, query_steps[i]), args)
 
         step = rosenbrock_step(tableau, stage_field, t, x, h, jac, f0, f_t, end_stage_time)
 
@@ -291,7 +332,7 @@ def adaptive_solve(
         init,
         max_steps=max_steps,
         buffers=lambda s: s.steps.arrays(),
-        kind="checkpointed",
+        kind=loop_kind,
     )
     result = final.result | jnp.where(
         (final.t < t1a) & (final.result == 0), RESULTS.MAX_STEPS_REACHED, 0

@@ -25,6 +25,7 @@ from jaxdelay.validate import (
 )
 
 from .adaptive import adaptive_solve
+from .delays import AbstractDelay, ConstantDelay, as_traced, breakpoint_schedule, pad_schedule
 from .history import ConstantHistory, RingHistory
 from .memory import (
     MAX_FIXED_STEPS,
@@ -93,12 +94,17 @@ def _solve(
     segment: int,
     max_delay: float,
     divergence_bound: float = math.inf,
+    delay: AbstractDelay | None = None,
 ):
     x0 = jnp.asarray(past(jnp.asarray(t0, dtype)), dtype)
     n = x0.shape[0]
+    if delay is not None:
+        # a time-varying delay: tau is tau(t0) (for the stepper's init), and each stage reads
+        # the ring buffer at its own t - tau(t) (checked in [0, max_delay] on the host)
+        tau = jnp.asarray(delay(jnp.asarray(t0, dtype)), dtype)
     tau_ok = (tau >= 0.0) & (tau <= max_delay)
     tau_c = jnp.clip(tau, 0.0, max_delay)
-    r = tau_c / h
+    r = tau_c / h if delay is None else _DelayInSteps(delay, t0, h, max_delay)
     # grid point -1 (the past at t0 - h, with its derivative) is pushed by step 0; it is
     # read only when extrapolating over the first step (tau < h)
     t_m1 = jnp.asarray(t0 - h, dtype)
@@ -149,6 +155,8 @@ def _solve(
     )
     xs = jnp.concatenate([x0[None], xs.reshape(n_seg * segment, n)[:n_steps]], axis=0)
     ts = t0 + h * jnp.arange(n_steps + 1, dtype=dtype)
+    if delay is not None:
+        tau_c = jax.vmap(delay)(ts)  # the delay at each output time
     # the divergence is found once on the trajectory, not in every step of the scan
     result = divergence_flags(xs, divergence_bound)
     result = result | jnp.where(tau_ok, 0, RESULTS.DELAY_OUT_OF_RANGE)
@@ -163,6 +171,21 @@ def _solve(
         num_rejected=jnp.asarray(0, jnp.int32),
         dt=h,
     )
+
+
+class _DelayInSteps(eqx.Module):
+    """``r(u) = tau(t) / h`` at the grid coordinate ``u = (t - t0) / h`` of a stage (fixed steps
+    with a time-varying delay: :func:`jaxdelay.solver.stepper.stage_delayed` calls it)."""
+
+    delay: AbstractDelay
+    t0: float = eqx.field(static=True)
+    h: float = eqx.field(static=True)
+    max_delay: float = eqx.field(static=True)
+
+    def __call__(self, u):
+        t = self.t0 + u * self.h
+        # clipped as a constant delay is: the buffer holds max_delay
+        return jnp.clip(t - self.delay.delayed_time(t), 0.0, self.max_delay) / self.h
 
 
 @eqx.filter_jit
@@ -182,9 +205,14 @@ def _solve_adaptive(
     max_steps,
     max_delay,
     divergence_bound,
+    delay=None,
+    schedule=None,
 ):
     dtype = tau.dtype
-    if max_delay is None:
+    if delay is not None:
+        # tau is the delay's lower bound tau_min > 0 (the step bound); valid by construction
+        tau_ok, tau_c = jnp.asarray(True), tau
+    elif max_delay is None:
         tau_ok, tau_c = tau >= 0.0, jnp.maximum(tau, 0.0)
     else:
         tau_ok = (tau >= 0.0) & (tau <= max_delay)
@@ -202,6 +230,8 @@ def _solve_adaptive(
         max_steps=max_steps,
         dt0=dt0,
         divergence_bound=divergence_bound,
+        delay=delay,
+        schedule=schedule,
     )
     dense = out.dense
     if saveat is None:
@@ -233,6 +263,8 @@ def _solve_adaptive(
         # repeats the final state at the final time)
         xs = jnp.where(reached[:, None], xs_kept, jnp.nan)
     result = result | jnp.where(tau_ok, 0, RESULTS.DELAY_OUT_OF_RANGE)
+    if delay is not None:
+        tau_c = jax.vmap(delay)(ts)  # the delay at each output time
     return Solution(
         ts=ts,
         xs=xs,
@@ -441,6 +473,13 @@ def solve_dde(
             grad). Need not be a multiple of ``dt``; delayed states come from an
             interpolant of the stored steps (cubic Hermite for RK4, linear for ROS2, see
             :mod:`jaxdelay.solver.history`), so the solution is differentiable in ``tau``.
+            Or a typed delay ``tau(t)`` (:mod:`jaxdelay.solver.delays`): ``ConstantDelay`` (the
+            float's path and numbers), ``SampleAndHold``, ``PiecewiseConstantDelay``,
+            ``SmoothDelay``, with static parameters. Adaptive steps step onto its jumps and their
+            propagation (``t - tau(t) = s``, a host-side schedule) and bound ``h <= tau_min``
+            (``tau_min > 0`` required); fixed steps read every stage at its own ``t - tau(t)``
+            (first order where ``tau`` jumps off the grid). ``sol.tau`` is then ``tau`` at each
+            output time, and no derivative flows to the delay's parameters.
         t1: final time (static Python float, ``> t0``).
         dt: fixed step (static, ``> 0``), or ``None`` for adaptive steps. The step used is
             ``h = (t1 - t0) / N`` with ``N = ceil((t1 - t0) / dt)``, so that ``t1`` is on the
@@ -512,6 +551,20 @@ def solve_dde(
             the parameters, the estimate and the bound).
         SolverFailedError: ``throw=True`` and the solve failed (see ``throw``).
     """
+    if isinstance(tau, ConstantDelay):
+        # a typed constant delay is the plain float: the same code path and the same numbers
+        # (max_delay stays None when the delay's bound is the delay itself, as for the float:
+        # the same static arguments, so the same compiled program)
+        if _is_traced_constant(tau) or max_delay is not None or tau.max_delay > tau.tau_min:
+            max_delay = _larger(max_delay, tau.max_delay)
+        tau = tau.tau
+    elif isinstance(tau, AbstractDelay):
+        return _solve_time_varying(
+            vector_field, history, tau, t1, dt, args=args, method=method, rtol=rtol, atol=atol,
+            saveat=saveat, jump_times=jump_times, max_steps=max_steps, dt0=dt0, t0=t0,
+            max_delay=max_delay, checkpoint_every=checkpoint_every,
+            divergence_bound=divergence_bound, throw=throw,
+        )  # fmt: skip
     t0, t1, dt, max_delay, n, dtype = _check_inputs(
         vector_field, history, tau, t1, dt, args, method, t0, max_delay
     )
@@ -580,6 +633,126 @@ def solve_dde(
         divergence_bound=_check_divergence_bound(divergence_bound),
     )
     return _thrown(sol, t0, t1, None) if throw else sol
+
+
+def _is_traced_constant(delay: ConstantDelay) -> bool:
+    """A :class:`ConstantDelay` whose ``tau`` is traced (its ``max_delay`` is then required)."""
+    return not is_concrete(delay.tau)
+
+
+def _larger(max_delay, bound: float) -> float:
+    """The user's ``max_delay`` (checked by :func:`_check_inputs`) or, if larger or absent, the
+    delay's own bound."""
+    if max_delay is None or not isinstance(max_delay, int | float | np.floating):
+        return bound if max_delay is None else max_delay
+    return max(float(max_delay), bound)
+
+
+def _solve_time_varying(
+    vector_field, history, delay: AbstractDelay, t1, dt, *, args, method, rtol, atol, saveat,
+    jump_times, max_steps, dt0, t0, max_delay, checkpoint_every, divergence_bound, throw,
+) -> Solution:  # fmt: skip
+    """:func:`solve_dde` with a time-varying delay ``tau(t)`` (an :class:`AbstractDelay`).
+
+    Adaptive steps: the breakpoints are the host-side schedule of
+    :func:`~jaxdelay.solver.delays.breakpoint_schedule` (``t0``, ``jump_times`` and the delay's
+    own jumps, propagated through ``t - tau(t) = s``), the steps are bounded by
+    ``h <= tau_min``, and every stage reads the dense history at its own ``t - tau(t)``. Fixed
+    steps: every stage reads the ring buffer at its own ``t - tau(t)``; first order where ``tau``
+    jumps between grid points (as at any jump of ``f``).
+    """
+    if not is_concrete(delay):
+        raise ValueError(
+            f"tau={type(delay).__name__}(...) holds traced values: a time-varying delay's "
+            "breakpoints are computed on the host before compiling. Build the delay from "
+            "concrete values (inside the jitted function is fine), not from jit/vmap arguments."
+        )
+    max_delay = _larger(max_delay, delay.max_delay)
+    # the checks of a constant delay, at the largest delay (history back to t0 - max_delay)
+    t0, t1, dt, max_delay, n, dtype = _check_inputs(
+        vector_field, history, max_delay, t1, dt, args, method, t0, max_delay
+    )
+    check_throw(throw)
+    delay.check_span(t0, t1)
+    past = history if callable(history) else ConstantHistory(jnp.asarray(history, dtype))
+    bound = _check_divergence_bound(divergence_bound)
+    if dt is not None:
+        if rtol is not None or atol is not None or saveat is not None:
+            raise ValueError(
+                "rtol, atol and saveat are for adaptive steps: leave dt=None to use them."
+            )
+        if checkpoint_every is not None:
+            check_int("checkpoint_every", checkpoint_every, 1)
+        n_steps, h = fixed_step_grid(t0, t1, dt)
+        if n_steps > MAX_FIXED_STEPS:
+            raise ValueError(
+                f"dt = {dt:g} gives {n_steps} steps; at most {MAX_FIXED_STEPS} fit the solver's "
+                "int32 step index: raise dt or shorten the span"
+            )
+        buffer_size = ring_size(max_delay, t1 - t0, h)
+        check_memory(
+            fixed_step_estimate(n, n_steps, buffer_size),
+            f"solve_dde with t1 - t0 = {t1 - t0:g} and dt = {dt:g} ({n_steps} steps, state size "
+            f"{n}, history over min(max_delay, t1 - t0) = {min(max_delay, t1 - t0):g})",
+        )
+        segment = checkpoint_every or max(1, math.ceil(math.sqrt(n_steps * buffer_size)))
+        sol = _solve(
+            stepper_for(method),
+            vector_field,
+            past,
+            jnp.asarray(delay.tau_min, dtype),
+            _floats_to_arrays(args),
+            t0=t0,
+            dtype=dtype,
+            h=h,
+            n_steps=n_steps,
+            buffer_size=buffer_size,
+            segment=min(segment, n_steps),
+            max_delay=max_delay,
+            divergence_bound=bound,
+            delay=as_traced(delay),
+        )
+        return _thrown(sol, t0, t1, None) if throw else sol
+    if delay.tau_min <= 0.0:
+        raise ValueError(
+            f"the adaptive solver (dt=None) needs a time-varying delay bounded below, tau(t) >= "
+            f"tau_min > 0 (its steps are bounded by tau_min so that every delayed time lies in a "
+            f"completed step); got tau_min={delay.tau_min}. Use fixed steps (dt=...) for delays "
+            "that reach 0."
+        )
+    rtol, atol = _check_adaptive_options(rtol, atol, saveat, jump_times, max_steps, dt0, t0, t1)
+    if not is_concrete(jump_times):
+        raise ValueError(
+            "jump_times must be concrete with a time-varying delay: the breakpoint schedule is "
+            "computed on the host before compiling."
+        )
+    times, is_jump = pad_schedule(
+        *breakpoint_schedule(delay, t0, t1, np.asarray(jump_times), max_steps)
+    )
+    n_saved = max_steps + 1 if saveat is None else jnp.shape(saveat)[0]
+    check_memory(
+        adaptive_estimate(n, max_steps, n_saved),
+        f"solve_dde with max_steps = {max_steps} (state size {n}, {n_saved} saved times)",
+    )
+    sol = _solve_adaptive(
+        vector_field,
+        past,
+        jnp.asarray(delay.tau_min, dtype),
+        _floats_to_arrays(args),
+        jnp.asarray(rtol, dtype),
+        jnp.asarray(atol, dtype),
+        jnp.zeros((0,), dtype),  # the jump times are in the schedule
+        None if saveat is None else jnp.asarray(saveat, dtype),
+        None if dt0 is None else jnp.asarray(dt0, dtype),
+        t0=t0,
+        t1=t1,
+        max_steps=max_steps,
+        max_delay=max_delay,
+        divergence_bound=bound,
+        delay=as_traced(delay),
+        schedule=(jnp.asarray(times, dtype), jnp.asarray(is_jump)),
+    )
+    return _thrown(sol, t0, t1, max_steps) if throw else sol
 
 
 def _thrown(sol: Solution, t0: float, t1: float, max_steps: int | None) -> Solution:

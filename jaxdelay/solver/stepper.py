@@ -67,6 +67,12 @@ class AbstractStepper(eqx.Module):
 
 
 def stage_delayed(history: RingHistory, kf, c, r, known_end, x_stage):
-    """Delayed value for the stage at ``t_k + c h`` (``kf`` = float ``k``)."""
+    """Delayed value for the stage at ``t_k + c h`` (``kf`` = float ``k``).
+
+    ``r``: the delay in steps, a scalar, or for a time-varying delay a callable ``u -> tau / h``
+    of the stage's grid coordinate ``u``, so that each stage reads its own ``t - tau(t)``.
+    """
     u_stage = kf + c
+    if callable(r):
+        r = r(u_stage)
     return history.delayed(u_stage - r, known_end, u_stage, x_stage)
