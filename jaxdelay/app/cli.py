@@ -45,6 +45,9 @@ def _stability(args) -> int:
     if args.tau is not None and not (args.tau >= 0 and args.tau < float("inf")):
         raise ValueError(f"--tau must be a finite delay >= 0 [s]; got {args.tau}")
     config = _config(args)
+    from jaxdelay.app.commands.common import one_delay_only
+
+    one_delay_only(config, "stability")  # it analyses one delay: a range is refused by name
     names = None if args.controller is None else [args.controller]
     report = stability.run(config, args.out, controllers=names, n_taus=args.n_taus)
     print(f"wrote {args.out}/report.md and report.json")

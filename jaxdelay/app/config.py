@@ -34,11 +34,15 @@ from jaxdelay.design import (
     PARAMETRIZATIONS,
     AbscissaHinge,
     DelayMargin,
+    DelayRange,
+    DelaySet,
     DesignProblem,
     Effort,
     FTSMargin,
+    SmoothWorstCase,
     Theorem1Margin,
     VoltageExcess,
+    WeightedMean,
     learn_scan,
 )
 from jaxdelay.optimize import minimize
@@ -122,6 +126,12 @@ def _key(default, help: str, **rules):
 
 #: a value given as one number for every joint, one per joint, or a table joint name -> number
 PerJoint = float | tuple[float, ...] | dict
+#: ``problem.tau``: one delay [s], or a range ``[lo, hi]`` of delays for a robust design
+DelaySpec = float | tuple[float, ...]
+#: ``problem.aggregation`` -> how the per-delay losses of a robust design are combined
+AGGREGATIONS = ("mean", "worst")
+#: fewest and most delays of a robust design (problem.n_delays, problem.taus)
+DELAYS_MIN, DELAYS_MAX = 2, 4096
 
 
 @dataclass(frozen=True)
@@ -183,15 +193,74 @@ class RobotConfig:
 
 @dataclass(frozen=True)
 class ProblemConfig:
-    """``[problem]``: the delay, the training reference and the simulation steps."""
+    """``[problem]``: the delay, the training reference and the simulation steps.
 
-    tau: float = _key(0.2, "delay of the measured state [s]", lo=0.0)
+    A robust design (:mod:`jaxdelay.design.delays`): ``tau = [lo, hi]`` trains over
+    ``n_delays`` Gauss-Lobatto nodes of the range, or ``taus = [...]`` (with optional
+    ``weights``) over explicit delays (``tau`` is then their largest, and may be left out);
+    ``aggregation`` combines the per-delay losses. ``optimize`` and ``compare`` then report the
+    exact certificate (stable at every delay of ``[0, hi]``) and the worst-case tracking."""
+
+    tau: DelaySpec = _key(0.2, "delay of the measured state [s], or a range [lo, hi] of delays "
+                          "for a robust design (0 <= lo < hi)", lo=0.0)  # fmt: skip
+    n_delays: int = _key(16, "robust design over tau = [lo, hi]: number of delays (Gauss-Lobatto "
+                         "nodes, both ends included)", lo=DELAYS_MIN, hi=DELAYS_MAX)  # fmt: skip
+    taus: tuple[float, ...] = _key(
+        [], "robust design over explicit delays [s] (each >= 0, distinct; problem.tau is then "
+        "their largest)", lo=0.0, optional=True,
+    )  # fmt: skip
+    weights: tuple[float, ...] = _key(
+        [], "weights of problem.taus (each > 0; default equal; normalised to sum 1)",
+        positive=True, hi=WEIGHT_MAX, optional=True,
+    )  # fmt: skip
+    aggregation: str = _key(
+        "mean", "robust design: 'mean' (weighted mean of the per-delay losses) or 'worst' "
+        "(smooth worst case, log-sum-exp at problem.temperature)", choices=AGGREGATIONS,
+    )  # fmt: skip
+    temperature: float = _key(
+        1e-3, "robust design, aggregation = 'worst': log-sum-exp temperature, in loss units (at "
+        "most temperature x ln n_delays above the maximum)", positive=True, hi=WEIGHT_MAX,
+    )  # fmt: skip
     reference: str = _key("step", "training reference", choices=REFERENCES)
     t1: float = _key(2.0, "training horizon [s]", positive=True)
     dt: float = _key(0.004, "training step [s]", positive=True)
     eval_dt: float = _key(0.001, "step of the evaluation runs [s]", positive=True)
     omega0: float = _key(100.0, "omega0 of the eq. (19) formula gains [rad/s]", positive=True,
                          hi=1e6)  # fmt: skip
+
+    @property
+    def robust(self) -> bool:
+        """Whether the design is over a set of delays (``tau = [lo, hi]`` or ``taus``)."""
+        return isinstance(self.tau, tuple) or bool(self.taus)
+
+    @property
+    def tau_max(self) -> float:
+        """The largest delay [s]: ``tau`` itself, or the range's or set's largest."""
+        return float(self.tau[-1]) if isinstance(self.tau, tuple) else float(self.tau)
+
+    def delay_set(self):
+        """The :class:`~jaxdelay.design.DelayRange` or :class:`~jaxdelay.design.DelaySet` of a
+        robust design, or None (one delay)."""
+        if isinstance(self.tau, tuple):
+            return DelayRange(self.tau[0], self.tau[1], self.n_delays)
+        if self.taus:
+            return DelaySet(self.taus, self.weights or None)
+        return None
+
+    def aggregation_term(self):
+        """:class:`~jaxdelay.design.WeightedMean` or :class:`~jaxdelay.design.SmoothWorstCase`
+        of ``aggregation`` (None for one delay)."""
+        if not self.robust:
+            return None
+        return WeightedMean() if self.aggregation == "mean" else SmoothWorstCase(self.temperature)
+
+    def tau_text(self) -> str:
+        """The delay in words: ``0.2 s``, ``[0.05, 0.3] s (16 delays)``."""
+        if isinstance(self.tau, tuple):
+            return f"[{self.tau[0]:g}, {self.tau[1]:g}] s ({self.n_delays} delays)"
+        if self.taus:
+            return f"{{{', '.join(f'{t:g}' for t in self.taus)}}} s"
+        return f"{self.tau:g} s"
 
 
 @dataclass(frozen=True)
@@ -478,8 +547,11 @@ def _check_str(where: str, rules: dict, v):
 
 
 def _check_list(where: str, item: type, rules: dict, v):
-    """A non-empty list, each entry checked; ``length``: exactly that many entries, ``norm_hi``:
-    a bound on the Euclidean norm (with ``unit``, for the message)."""
+    """A non-empty list (``optional``: or empty, for "none"), each entry checked; ``length``:
+    exactly that many entries, ``norm_hi``: a bound on the Euclidean norm (with ``unit``, for the
+    message)."""
+    if isinstance(v, list | tuple) and not v and rules.get("optional"):
+        return ()
     if not isinstance(v, list | tuple) or not v:
         _fail(where, f"expected a non-empty list, got {v!r}")
     if rules.get("length") is not None and len(v) != rules["length"]:
@@ -512,7 +584,25 @@ def _check_bool(where: str, v):
     return v
 
 
+def _check_delay_spec(where: str, rules: dict, v):
+    """A delay (a number >= 0) or a range ``[lo, hi]`` with ``0 <= lo < hi``."""
+    if isinstance(v, list | tuple):
+        if len(v) != 2:
+            _fail(where, f"expected a delay [s] or a range [lo, hi] of two delays, got {list(v)!r} "
+                         "(explicit delays: problem.taus)")  # fmt: skip
+        lo, hi = (_check_number(f"{where}[{i}]", float, rules, x) for i, x in enumerate(v))
+        if not lo < hi:
+            _fail(where, f"a range [lo, hi] needs 0 <= lo < hi, got [{lo:g}, {hi:g}]")
+        return (lo, hi)
+    if isinstance(v, bool) or not isinstance(v, int | float):
+        _fail(where, f"expected a number (a delay [s]) or a range [lo, hi], got "
+                     f"{type(v).__name__} {v!r}")  # fmt: skip
+    return _check_number(where, float, rules, v)
+
+
 def _check_value(where: str, kind, rules: dict, v):
+    if kind is DelaySpec:
+        return _check_delay_spec(where, rules, v)
     if kind is bool:
         return _check_bool(where, v)
     if kind is PerJoint:
@@ -615,6 +705,19 @@ def resolve(path: str | Path | None = None, overrides=()) -> Config:
             robot["urdf_dir"] = str(base_dir if urdf_in_file else Path.cwd())
     elif isinstance(robot, dict) and robot.get("preset") == "urdf":
         _fail("robot.urdf", "robot.preset = 'urdf' needs robot.urdf = \"path/to/robot.urdf\"")
+    problem = given.get("problem")
+    if isinstance(problem, dict) and problem.get("taus"):
+        # explicit delays: problem.tau is their largest (left out, or given as that number)
+        taus = problem["taus"]
+        numbers = isinstance(taus, list) and all(
+            isinstance(x, int | float) and not isinstance(x, bool) for x in taus
+        )
+        top = max(taus) if numbers else None
+        if "tau" not in problem and top is not None:
+            problem["tau"] = float(top)
+        elif top is not None and problem["tau"] != top:
+            _fail("problem.tau", f"with problem.taus, problem.tau is their largest delay {top:g} "
+                  f"(leave it out), got {problem['tau']!r}")  # fmt: skip
     config = _build(Config, given, "")
     _check_relations(config)
     return config
@@ -648,6 +751,18 @@ def _check_relations(c: Config) -> None:
         if missing:
             _fail(f"gains.{missing[0]}", f"give every gain of controller.kind = {kind!r} "
                   f"({['gains.' + k for k in needed]}) or none (the formula gains)")  # fmt: skip
+    p = c.problem
+    if p.weights and not p.taus:
+        _fail("problem.weights", "weights go with explicit delays problem.taus = [...]")
+    if p.taus:
+        if not DELAYS_MIN <= len(p.taus) <= DELAYS_MAX:
+            _fail("problem.taus", f"expected {DELAYS_MIN} to {DELAYS_MAX} delays, got "
+                  f"{len(p.taus)}: {list(p.taus)!r} (one delay: problem.tau = number)")  # fmt: skip
+        if len(set(p.taus)) != len(p.taus):
+            _fail("problem.taus", f"the delays must be distinct, got {list(p.taus)!r}")
+        if p.weights and len(p.weights) != len(p.taus):
+            _fail("problem.weights", f"expected one weight per delay of problem.taus "
+                  f"({len(p.taus)}), got {len(p.weights)}")  # fmt: skip
     sw = c.sweep
     if sw.tau_max < sw.tau_min:
         _fail("sweep.tau_max", f"must be >= sweep.tau_min = {sw.tau_min}, got {sw.tau_max}")

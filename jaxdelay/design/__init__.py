@@ -3,6 +3,9 @@
 * :class:`DesignProblem` (``problem.py``): plant, reference, delay, simulation settings and a
   tuple of typed loss terms; ``loss(controller)``; ``metrics(controller)`` ->
   :class:`DesignMetrics`.
+* delay sets (``delays.py``): :class:`DelayRange`, :class:`DelaySet` (``DesignProblem(tau=...)``
+  over many delays), :class:`WeightedMean`, :class:`SmoothWorstCase`; the exact certificate
+  :class:`RobustCertificate` (:func:`robust_certificate`, :meth:`DesignProblem.certificate`).
 * loss terms (``terms.py``): :class:`Tracking`, :class:`Effort`, :class:`VoltageExcess`,
   :class:`AbscissaHinge`, :class:`Theorem1Margin`, :class:`FTSMargin`, :class:`DelayMargin`,
   each with its weight.
@@ -17,6 +20,16 @@
   :func:`from_design_variables`, :func:`with_max_delay`.
 """
 
+from jaxdelay.design.delays import (
+    AbstractAggregation,
+    AbstractDelays,
+    DelayRange,
+    DelaySet,
+    RobustCertificate,
+    SmoothWorstCase,
+    WeightedMean,
+    robust_certificate,
+)
 from jaxdelay.design.learning import learn, learn_scan
 from jaxdelay.design.metrics import DesignMetrics
 from jaxdelay.design.objectives import control_effort, tracking_error, voltage_excess
@@ -69,11 +82,15 @@ __all__ = [
     "LOSS_TERMS",
     "PARAMETRIZATIONS",
     "AbscissaHinge",
+    "AbstractAggregation",
+    "AbstractDelays",
     "AbstractLinearizationTerm",
     "AbstractParametrization",
     "AbstractSimulationTerm",
     "AbstractTerm",
     "DelayMargin",
+    "DelayRange",
+    "DelaySet",
     "DelaySweep",
     "DerivativeTime",
     "DesignMetrics",
@@ -82,9 +99,12 @@ __all__ = [
     "FTSMargin",
     "Leaves",
     "PDDesign",
+    "RobustCertificate",
+    "SmoothWorstCase",
     "Theorem1Margin",
     "Tracking",
     "VoltageExcess",
+    "WeightedMean",
     "control_effort",
     "critical_delay_with_gradient",
     "critical_delays",
@@ -101,6 +121,7 @@ __all__ = [
     "parametrization_from_name",
     "pd_design",
     "reoptimize_per_delay",
+    "robust_certificate",
     "to_design_variables",
     "tracking_error",
     "voltage_excess",

@@ -24,6 +24,7 @@ from jaxdelay.app.config import (
     ControllerConfig,
     ObjectiveConfig,
 )
+from jaxdelay.app.report import delay_text
 from jaxdelay.app.robot import Robot, build_robot, per_joint_values
 from jaxdelay.app.run_directory import RunDir, log
 from jaxdelay.control import (
@@ -169,18 +170,25 @@ class Problem:
     def reference(self, name: str):
         return paper_reference(name, self.robot.plant, self.robot.q0, self.robot.amplitude)
 
-    def design(self, reference: str, t1=None, dt=None, max_delay=None) -> DesignProblem:
-        """The design problem of ``[problem]`` and ``[objective]`` on ``reference``."""
+    def design(
+        self, reference: str, t1=None, dt=None, max_delay=None, robust: bool = True
+    ) -> DesignProblem:
+        """The design problem of ``[problem]`` and ``[objective]`` on ``reference``: over the
+        delay set of a robust ``[problem]`` (``tau = [lo, hi]`` or ``taus``, with its
+        aggregation) unless ``robust=False``, which gives the problem at the one delay
+        ``tau_max`` (the evaluations and critical delays read that one)."""
         p, o = self.config.problem, self.config.objective
+        delays = p.delay_set() if robust else None
         return DesignProblem(
             self.robot.plant,
             self.reference(reference),
-            p.tau,
+            p.tau_max if delays is None else delays,
             p.t1 if t1 is None else t1,
             p.dt if dt is None else dt,
             objective_terms(o, self.robot.amplitude, self.u_max()),
             N=o.N,
             max_delay=max_delay,
+            aggregation=None if delays is None else p.aggregation_term(),
         )
 
     # -- the controller of [controller] and [gains] ------------------------------------------
@@ -351,6 +359,8 @@ def _simulations(config: Config, command: str) -> list[tuple]:
     ``(what, keys, t1, t1 key, dt, dt key, max_delay, batch, reverse mode)``."""
     p, s, c = config.problem, config.sweep, config.compare
     devices = len(jax.devices())
+    # a robust design simulates every delay of its set at once (one vmapped batch)
+    n_set = (p.n_delays if isinstance(p.tau, tuple) else len(p.taus)) if p.robust else 1
 
     def per_device(size):  # the sweeps pad a batch to a power of two and split it over devices
         return bucket_size(size, devices) // devices
@@ -358,25 +368,26 @@ def _simulations(config: Config, command: str) -> list[tuple]:
     train = ("problem.t1", p.t1, "problem.dt", p.dt)
     if command == "optimize":
         return [
-            ("training simulation", ["problem.tau"], *train, p.tau, 1, True),
+            ("training simulation", ["problem.tau"], *train, p.tau_max, n_set, True),
             ("evaluation", ["problem.tau"], "problem.t1", p.t1, "problem.eval_dt", p.eval_dt,
-             p.tau, 2, False),
+             p.tau_max, max(2, n_set), False),
         ]  # fmt: skip
     if command == "compare":
-        delay = max(p.tau, c.sweep_tau_max)
+        delay = max(p.tau_max, c.sweep_tau_max)
         sims = [
-            ("training simulation", ["problem.tau", "compare.sweep_tau_max"], *train, delay, 1,
-             True),
+            ("training simulation", ["problem.tau", "compare.sweep_tau_max"], *train, delay,
+             n_set, True),
             ("delay sweep", ["compare.sweep_num", "compare.sweep_tau_max"], *train, delay,
              per_device(c.sweep_num), False),
         ]  # fmt: skip
         for ref in c.references:
             horizon = f"the {ref!r} horizon"
             sims.append((f"evaluation on {ref!r}", ["compare.references", "problem.tau"], horizon,
-                         HORIZON[ref], "problem.eval_dt", p.eval_dt, p.tau, 2, False))  # fmt: skip
+                         HORIZON[ref], "problem.eval_dt", p.eval_dt, p.tau_max, 2,
+                         False))  # fmt: skip
         return sims
     if command == "sweep":
-        sweep = ("sweep.t1", s.t1, "sweep.dt", s.dt, max(s.tau_max, p.tau))
+        sweep = ("sweep.t1", s.t1, "sweep.dt", s.dt, max(s.tau_max, p.tau_max))
         sims = [("delay sweep", ["sweep.chunk", "sweep.tau_max"], *sweep,
                  per_device(min(s.chunk, s.num)), False)]  # fmt: skip
         if s.reoptimize:
@@ -391,6 +402,7 @@ def check_memory(problem: Problem, command: str) -> None:
     simulation would not fit in memory (:mod:`jaxdelay.solver.memory`: the bound and how to set
     it), naming the config keys and the estimate. The library checks each solve too, but only
     one at a time: the batches of a vmapped sweep are counted here."""
+    one_delay_only(problem.config, command)
     memory_limit()  # a malformed JAXDELAY_MEMORY_LIMIT is reported as itself
     nj = problem.robot.n
     # the loop state: the plant's 2n, and the PID's integrators (the PD and CT have no state)
@@ -422,6 +434,109 @@ def check_memory(problem: Problem, command: str) -> None:
             )
         except ValueError as e:
             raise ConfigError(f"config keys {names}: {e}") from None
+
+
+#: the commands that design over a set of delays (``problem.tau = [lo, hi]`` or ``problem.taus``)
+ROBUST_COMMANDS = ("optimize", "compare")
+
+
+def one_delay_only(config: Config, command: str) -> None:
+    """Refuse a robust ``[problem]`` (a delay range or set) for a command that analyses one
+    delay (``sweep``, ``stability``), naming the key."""
+    p = config.problem
+    if p.robust and command not in ROBUST_COMMANDS:
+        key = "problem.taus" if p.taus else "problem.tau"
+        raise ConfigError(
+            f"config key '{key}': `jaxdelay {command}` analyses one delay; a range or set of "
+            f"delays ({p.tau_text()}) is for {' and '.join(ROBUST_COMMANDS)}; give problem.tau "
+            "as a number"
+        )
+
+
+def robust_stage(run: RunDir, problem: Problem, reference: str, sets: dict) -> dict | None:
+    """A robust design's evaluation (a stage; None for one delay): each gain set's tracking at
+    every delay of the set on ``reference`` at ``problem.eval_dt`` (``{name}/tracking``,
+    ``(n_delays, n)``) and its exact certificate on ``[0, hi]``
+    (:meth:`jaxdelay.design.DesignProblem.certificate`: stable at tau = 0 and critical delay
+    >= hi, from the crossing frequencies)."""
+    p = problem.config.problem
+    if not p.robust:
+        return None
+
+    def compute():
+        design = problem.design(reference, dt=p.eval_dt)
+        out = {"taus": np.asarray(design.delays.taus), "weights": np.asarray(design.delays.weights)}
+        for name, c in sets.items():
+            m = design.metrics(c, p.eval_dt)
+            cert = design.certificate(c)
+            out[f"{name}/tracking"] = np.asarray(m.tracking)
+            out[f"{name}/failed"] = np.asarray(m.failed)
+            out[f"{name}/critical_delay"] = np.asarray(cert.critical_delay)
+            out[f"{name}/crossing_frequency"] = np.asarray(cert.crossing_frequency)
+            out[f"{name}/stable_at_zero"] = np.asarray(cert.stable_at_zero)
+            out[f"{name}/holds"] = np.asarray(cert.holds)
+        return out
+
+    return run.stage("robust", compute)
+
+
+def robust_summary(stage: dict | None, names, hi: float) -> dict | None:
+    """metrics.json's ``robust``: per gain set the certificate and the tracking over the set
+    (mean over joints at each delay; its worst case, where, and the weighted mean)."""
+    if stage is None:
+        return None
+    taus, w = np.asarray(stage["taus"]), np.asarray(stage["weights"])
+    out = {"taus": taus.tolist(), "weights": w.tolist(), "hi": hi}
+    for s in names:
+        per = np.asarray(stage[f"{s}/tracking"], float).mean(axis=1)
+        worst = int(np.nanargmax(per)) if np.isfinite(per).any() else 0
+        out[s] = {
+            "certificate_holds": bool(stage[f"{s}/holds"]),
+            "stable_at_zero": bool(stage[f"{s}/stable_at_zero"]),
+            "critical_delay": float(stage[f"{s}/critical_delay"]),
+            "crossing_frequency": float(stage[f"{s}/crossing_frequency"]),
+            "tracking_per_delay": per.tolist(),
+            "tracking_worst": float(per[worst]),
+            "tau_worst": float(taus[worst]),
+            "tracking_weighted_mean": float(np.sum(w * per)),
+            "failed_delays": taus[np.asarray(stage[f"{s}/failed"], bool)].tolist(),
+        }
+    return out
+
+
+def robust_table(summary: dict, what: str) -> Table:
+    """The certificate and the worst-case tracking of each gain set over the delay set."""
+    hi = summary["hi"]
+    rows = []
+    for s, r in summary.items():
+        if not isinstance(r, dict):
+            continue
+        rows.append([s, "yes" if r["certificate_holds"] else "no", r["critical_delay"],
+                     r["tracking_worst"], r["tau_worst"], r["tracking_weighted_mean"]])  # fmt: skip
+    return Table(
+        f"Robust design over {what}: the certificate (asymptotically stable for every tau in "
+        f"[0, {hi:g}] s: stable at tau = 0 and critical delay tau_c >= {hi:g} s, exact from the "
+        "crossing frequencies) and the mean normalised ISE over the delays (worst case, where, "
+        "weighted mean)",
+        ["gains", "certified", "critical_delay", "tracking_worst", "tau_worst",
+         "tracking_mean"],
+        rows,
+    )  # fmt: skip
+
+
+def robust_finding(summary: dict, what: str) -> str:
+    """The certificate and worst-case tracking of each gain set in a sentence."""
+    hi = summary["hi"]
+    parts = []
+    for s, r in summary.items():
+        if not isinstance(r, dict):
+            continue
+        verdict = "certified" if r["certificate_holds"] else "not certified"
+        parts.append(
+            f"{s}: {verdict} on [0, {hi:g}] s (critical delay {delay_text(r['critical_delay'])}),"
+            f" worst-case ISE {r['tracking_worst']:.4g} at tau = {r['tau_worst']:.4g} s"
+        )
+    return f"Robust design over {what}: " + "; ".join(parts) + "."
 
 
 #: the search for a stable start: omega0 divided by SEARCH_FACTOR up to SEARCH_TRIES times (down

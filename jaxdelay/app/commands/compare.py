@@ -1,6 +1,9 @@
 """``jaxdelay compare``: the gains of the ``[controller]`` law learned at ``problem.tau`` on
 ``problem.reference`` against the baseline's (eq. (19), the law's formula, or ``[gains]``) on
-every metric, on each of ``compare.references`` and over a delay sweep.
+every metric, on each of ``compare.references`` and over a delay sweep. With a range or set of
+delays (``problem.tau = [lo, hi]``, ``problem.taus``) the gains are learned over all of them and
+the report adds each set's exact certificate on ``[0, hi]`` and its worst-case tracking on the
+training reference; the evaluations are at ``hi``.
 compute -> summarise -> render."""
 
 from __future__ import annotations
@@ -25,6 +28,10 @@ from jaxdelay.app.commands.common import (
     optimizer_summary,
     per_joint_table,
     robot_gains_table,
+    robust_finding,
+    robust_stage,
+    robust_summary,
+    robust_table,
     slug,
     step_check,
     sweep_summary,
@@ -55,23 +62,26 @@ class Computed:
     taus: np.ndarray
     sweeps: dict[str, dict]
     critical: dict[str, float]
+    robust: dict | None = None
 
 
 def compute(problem: Problem, run: RunDir) -> Computed:
     p, c = problem.config.problem, problem.config.compare
-    train = problem.design(p.reference, max_delay=max(p.tau, c.sweep_tau_max))
+    train = problem.design(p.reference, max_delay=max(p.tau_max, c.sweep_tau_max))
+    # the sweeps and critical delays read the loop at one delay (tau_max) of a robust design
+    one = problem.design(p.reference, max_delay=max(p.tau_max, c.sweep_tau_max), robust=False)
     formula = problem.baseline()
     # the start's stability check reads the compiled evaluation on the training reference
     # (run below anyway) when it is one of compare.references
     check = None
     if p.reference in c.references:
-        ev = problem.design(p.reference, t1=HORIZON[p.reference], dt=p.eval_dt)
+        ev = problem.design(p.reference, t1=HORIZON[p.reference], dt=p.eval_dt, robust=False)
         check = (ev, p.eval_dt)
     learned = learn_stage(run, problem, train, formula, evaluation=check)
     gains = {problem.baseline_name: formula, LEARNED: problem.from_stage(learned)}
     evaluations = {}
     for ref in c.references:
-        design = problem.design(ref, t1=HORIZON[ref], dt=p.eval_dt)
+        design = problem.design(ref, t1=HORIZON[ref], dt=p.eval_dt, robust=False)  # at tau_max
 
         def evaluate_on(design=design, ref=ref):
             t = time.perf_counter()
@@ -83,12 +93,11 @@ def compute(problem: Problem, run: RunDir) -> Computed:
         ev = run.stage(f"evaluate_{slug(ref)}", evaluate_on)
         evaluations[ref] = unflatten_by_name(ev, gains)
     taus = np.linspace(0.0, c.sweep_tau_max, c.sweep_num)
-    sweeps = {n: chunked_sweep(run, train, g, taus, len(taus), slug(n)) for n, g in gains.items()}
-    tc = run.stage(
-        "critical_delays", lambda: {"tau_c": critical_delays(train, list(gains.values()))}
-    )
+    sweeps = {n: chunked_sweep(run, one, g, taus, len(taus), slug(n)) for n, g in gains.items()}
+    tc = run.stage("critical_delays", lambda: {"tau_c": critical_delays(one, list(gains.values()))})
     critical = {n: float(t) for n, t in zip(gains, tc["tau_c"])}
-    return Computed(problem, train, gains, learned, evaluations, taus, sweeps, critical)
+    robust = robust_summary(robust_stage(run, problem, p.reference, gains), gains, p.tau_max)
+    return Computed(problem, one, gains, learned, evaluations, taus, sweeps, critical, robust)
 
 
 def tracking_ratio(c: Computed) -> dict[str, float]:
@@ -123,6 +132,7 @@ def summarise(c: Computed) -> dict:
         "critical_delay": dict(c.critical),
         "delay_sweep": {s: sweep_summary(c.taus, c.sweeps[s], c.critical[s]) for s in c.gains},
         "tracking_ratio_learned_over_formula": tracking_ratio(c),
+        **({"robust": c.robust} if c.robust is not None else {}),
     }
 
 
@@ -138,7 +148,8 @@ def render(c: Computed, summary: dict, run: RunDir) -> tuple[Report, dict]:
             list(ev_by_ref),
             {s: [np.mean(ev_by_ref[r][s]["tracking"]) for r in ev_by_ref] for s in names},
             "mean normalised ISE",
-            f"{robot.name}: tracking error per reference at tau = {p.tau} s (trained on {trained})",
+            f"{robot.name}: tracking error per reference at tau = {p.tau_max:g} s (trained on "
+            f"{trained})",
             fig_dir / "tracking_per_reference.png",
         )
     ]
@@ -160,7 +171,7 @@ def render(c: Computed, summary: dict, run: RunDir) -> tuple[Report, dict]:
                 first["ts"],
                 {s: m["q"] for s, m in d.items()},
                 robot.plant.chain.joint_types,
-                f"{robot.name}: {ref} at tau = {p.tau} s",
+                f"{robot.name}: {ref} at tau = {p.tau_max:g} s",
                 fig_dir / f"response_{slug(ref)}.png",
                 reference=first["q_ref"],
                 joint_names=robot.joint_names,
@@ -182,7 +193,7 @@ def render(c: Computed, summary: dict, run: RunDir) -> tuple[Report, dict]:
         )  # fmt: skip
     )
 
-    sec = Section("compare", f"{robot.name}: learned vs {base} gains at tau = {p.tau} s")
+    sec = Section("compare", f"{robot.name}: learned vs {base} gains at tau = {p.tau_max:g} s")
     sec.findings.append(
         training_finding(summary["optimizer"], trained)
         + step_check(c.problem.config, c.train, ev_by_ref.get(trained, {}).get(LEARNED), trained)
@@ -213,10 +224,14 @@ def render(c: Computed, summary: dict, run: RunDir) -> tuple[Report, dict]:
                 robot.joint_names,
             )
         )
-    sec.tables.append(loop_table(first_ref, robot, critical=c.critical, tau=p.tau))
+    if c.robust is not None:
+        what = f"tau in {p.tau_text()} (training: {p.aggregation_term().describe()})"
+        sec.findings.append(robust_finding(c.robust, what))
+        sec.tables.append(robust_table(c.robust, what))
+    sec.tables.append(loop_table(first_ref, robot, critical=c.critical, tau=p.tau_max))
     fts_tab, fts_fig, fts_notes, summary["fts"] = fts_comparison(
         design_loops(c.train, c.gains),
-        p.tau,
+        p.tau_max,
         "fts_growth.png",
         amplitude=robot.amplitude,
         joint_names=None if robot.name == "paper" else robot.joint_names,
@@ -224,7 +239,11 @@ def render(c: Computed, summary: dict, run: RunDir) -> tuple[Report, dict]:
     sec.tables.append(fts_tab)
     sec.findings += fts_notes
     sec.figures += [str(f.relative_to(run.path)) for f in figs] + [fts_fig]
-    preamble = robot_preamble(robot, tau=p.tau, controller=c.problem.controller_text())
+    preamble = robot_preamble(robot, tau=p.tau_max, controller=c.problem.controller_text())
+    if p.robust:
+        preamble += (
+            f" Trained over the delays tau in {p.tau_text()} ({p.aggregation_term().describe()})."
+        )
     report = Report("jaxdelay compare", summary=False, preamble=preamble)
     report.add(sec)
     arrays = {
