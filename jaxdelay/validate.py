@@ -171,6 +171,28 @@ def check_delay(name: str, value) -> jax.Array:
     return jnp.asarray(value, dtype=float_dtype())
 
 
+def check_delayed_system(A0, A1, tau) -> tuple[jax.Array, jax.Array, jax.Array]:
+    """``x' = A0 x(t) + sum_k A1[k] x(t - tau[k])``: one delay (``A1`` ``(n, n)``, ``tau`` a
+    scalar: :func:`check_system`, :func:`check_delay`) or several (``A1`` ``(m, n, n)`` stacked,
+    ``tau`` ``(m,)``, each delay finite and ``>= 0``). Returns float arrays."""
+    if np.ndim(A1) != 3:
+        A0, A1 = check_system(A0, A1)
+        return A0, A1, check_delay("tau", tau)
+    m = np.shape(A1)[0]
+    if m < 1:
+        raise ValueError("A1 must hold at least one delayed matrix; got shape (0, n, n).")
+    A0, _ = check_system(A0, A1[0])
+    for k in range(m):
+        check_system(A0, A1[k])
+    if np.shape(tau) != (m,):
+        raise ValueError(
+            f"tau must have one delay per matrix of A1, shape ({m},); got shape {np.shape(tau)}"
+        )
+    for k in range(m):
+        check_delay(f"tau[{k}]", tau[k])
+    return A0, jnp.asarray(A1, dtype=float_dtype()), jnp.asarray(tau, dtype=float_dtype())
+
+
 def check_int(name: str, value, low: int, high: int | None = None) -> int:
     """A Python (or NumPy) integer in ``[low, high]`` (``high=None``: no upper bound).
 

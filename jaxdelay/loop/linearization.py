@@ -113,6 +113,48 @@ class Linearization(eqx.Module):
         k = 2 * self.n
         return self.A0[:k, :k], self.A1[:k, :k]
 
+    def joint_delays(self, groups) -> tuple[Array, Array]:
+        """System (21) with a sensing delay per group of joints, ``x' = A0 x + sum_k A1[k] x(t -
+        tau_k)``: returns ``(A0, A1)`` with ``A1`` ``(len(groups), m, m)``.
+
+        ``groups``: sequences of 0-based joint indices, each joint in exactly one. ``A1[k]``
+        holds the columns of A_L1 of group ``k``'s positions and velocities; the controller's
+        own states (never measured, so their columns of A_L1 are zero) stay with group 0. The
+        stacked matrices sum to A_L1, so equal delays give the one-delay system.
+        """
+        flat = [int(j) for g in groups for j in g]
+        if sorted(flat) != list(range(self.n)):
+            raise ValueError(
+                f"groups must hold every joint 0..{self.n - 1} exactly once; got {list(groups)}"
+            )
+        m = self.size
+        owner = [0] * m  # controller states (indices >= 2n) with group 0
+        for k, g in enumerate(groups):
+            for j in g:
+                owner[2 * int(j)] = owner[2 * int(j) + 1] = k
+        masks = jnp.asarray([[o == k for o in owner] for k in range(len(groups))], self.A1.dtype)
+        return self.A0, masks[:, None, :] * self.A1[None]
+
+    def sensing_and_actuation(self) -> tuple[Array, Array]:
+        """System (21) with the measurement delayed by ``tau_s`` and the command by ``tau_a``
+        (``u`` computed from ``y(t - tau_s)`` and applied at ``t + tau_a``): returns ``(A0, A1)``
+        with ``A1`` ``(3, m, m)`` for the delays ``(tau_a, tau_s, tau_s + tau_a)``.
+
+        The plant rows of A_L1 (through ``u``) see ``tau_s + tau_a``; the plant rows of A_L0 on
+        the controller's states (``u`` from ``z``) see ``tau_a``; the controller's rows of A_L1
+        (``z'`` from the measurement) see ``tau_s``. The equilibrium does not move with the
+        delays. Every feedback path runs through both delays, so for a controller that is linear
+        between its measurement and its command the characteristic equation depends on
+        ``tau_s + tau_a`` only.
+        """
+        p = 2 * self.n
+        A0 = self.A0.at[:p, p:].set(0.0)
+        zero = jnp.zeros_like(self.A1)
+        actuation = zero.at[:p, p:].set(self.A0[:p, p:])
+        sensing = zero.at[p:].set(self.A1[p:])
+        both = zero.at[:p].set(self.A1[:p])
+        return A0, jnp.stack([actuation, sensing, both])
+
 
 class Equilibrium(eqx.Module):
     """Result of :func:`equilibrium`: y* ``(m,)``, ``converged``, ``residual_norm`` ||G(y*)||,

@@ -6,8 +6,8 @@ r"""Stability charts of system (21), ``x'(t) = A0 x(t) + A1 x(t - tau)``, each i
   ``(Kp, Kv) -> (A0, A1)`` (e.g. the loop linearised by :func:`jaxdelay.linearize`).
 * :func:`theorem1_chart` -- Theorem 1's horizon (eq. 23) beside exact asymptotic stability
   over the same delay grid: how conservative the theorem is.
-* :func:`chart_critical_delay` -- the first sign change of a tau chart, refined by bisection on
-  the spectral abscissa; an independent cross-check of
+* :func:`chart_critical_delay` -- the first sign change of a tau chart, refined by Brent's
+  method on the spectral abscissa; an independent cross-check of
   :func:`jaxdelay.stability.critical_delay` that also works where its Kronecker pencil is
   singular.
 
@@ -33,22 +33,26 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 from jax import Array
+from scipy.optimize import brentq
 
 from jaxdelay.stability.spectrum import DEFAULT_N, spectral_abscissa
 from jaxdelay.stability.theorem1_condition import theorem1
 from jaxdelay.validate import (
     check_chebyshev_degree,
     check_delay,
+    check_delayed_system,
     check_grid,
     check_positive,
     check_system,
 )
 
 __all__ = [
+    "DelayPlaneChart",
     "GainChart",
     "TauChart",
     "Theorem1Chart",
     "chart_critical_delay",
+    "delay_plane_chart",
     "gain_chart",
     "tau_chart",
     "theorem1_chart",
@@ -93,6 +97,56 @@ def tau_chart(A0: Array, A1: Array, taus, *, N: int = DEFAULT_N) -> TauChart:
     taus = check_grid("taus", taus, nonnegative=True)
     N = check_chebyshev_degree("N", N)
     return TauChart(taus, _tau_chart(A0, A1, taus, N), N)
+
+
+class DelayPlaneChart(eqx.Module):
+    """Spectral abscissa of a system with several delays over a plane of two delay parameters.
+
+    Attributes:
+        x: ``(X,)``.  y: ``(Y,)`` [s].  abscissa: ``(Y, X)`` max Re s [1/s] (row ``j`` is
+        ``y[j]``).  N: discretisation size (static).
+    """
+
+    x: Array
+    y: Array
+    abscissa: Array
+    N: int = eqx.field(static=True)
+
+    @property
+    def stable(self) -> Array:
+        """``(Y, X)`` bool, exponential stability (abscissa < 0)."""
+        return self.abscissa < 0
+
+
+@partial(jax.jit, static_argnums=(4, 5))
+def _plane_chart(A0, A1, x, y, delays, N):
+    def row(b):
+        return jax.vmap(lambda a: spectral_abscissa(A0, A1, delays(a, b), N=N))(x)
+
+    return jax.lax.map(row, y)
+
+
+def delay_plane_chart(
+    A0: Array, A1: Array, x, y, delays: Callable[[Array, Array], Array], *, N: int = DEFAULT_N
+) -> DelayPlaneChart:
+    """Spectral abscissa of ``x' = A0 x + sum_k A1[k] x(t - tau_k)`` over a plane: ``tau =
+    delays(x_i, y_j)`` (``(m,)``, one delay per matrix of ``A1``) at every grid point, one
+    jitted call (a ``vmap`` along ``x``, a loop along ``y``).
+
+    Args:
+        A0: ``(n, n)``.  A1: ``(m, n, n)`` [1/s].  x, y: grids [s] >= 0.
+        delays: ``(a, b) -> (m,)`` delays [s] (e.g. sensing and actuation delays ``(tau_s,
+            tau_a) -> (tau_a, tau_s, tau_s + tau_a)``,
+            :meth:`jaxdelay.Linearization.sensing_and_actuation`); hashable (static).
+        N: Chebyshev degree (static).
+    """
+    if np.ndim(A1) != 3:
+        raise ValueError(f"A1 must be (m, n, n) stacked matrices; got shape {np.shape(A1)}")
+    A0, A1, _ = check_delayed_system(A0, A1, np.zeros(np.shape(A1)[0]))
+    x = check_grid("x", x, nonnegative=True)
+    y = check_grid("y", y, nonnegative=True)
+    N = check_chebyshev_degree("N", N)
+    return DelayPlaneChart(x, y, _plane_chart(A0, A1, x, y, delays, N), N)
 
 
 class GainChart(eqx.Module):
@@ -163,7 +217,7 @@ def _gain_chart(system, Kp, Kv, tau, N):
     return jax.vmap(lambda v: jax.vmap(lambda p: one(p, v))(Kp))(Kv)
 
 
-#: one compiled abscissa per (N, shapes), shared by every bisection of every call
+#: one compiled abscissa per (N, shapes), shared by every refinement step of every call
 _abscissa = jax.jit(spectral_abscissa, static_argnames=("N",))
 
 
@@ -255,15 +309,21 @@ def chart_critical_delay(
     """Smallest delay on or refined from a grid at which the abscissa becomes >= 0.
 
     Finds the first grid interval ``[tau_i, tau_{i+1}]`` with abscissa < 0 at ``tau_i`` and >= 0
-    at ``tau_{i+1}`` and bisects it on :func:`spectral_abscissa` (host loop; each step one
-    jitted call). A crossing between two grid points whose abscissa are both negative is
+    at ``tau_{i+1}`` and refines it on :func:`spectral_abscissa` by Brent's method
+    (``scipy.optimize.brentq``; host loop, each step one jitted call). The abscissa is a
+    continuous function of the delay (the real part of the rightmost root), smooth near a
+    crossing, so Brent's interpolation needs 6 to 9 calls where plain bisection needed 40 to
+    reach ``rtol`` (a second per call on a 6-DOF PID loop under load, half the run time of
+    ``jaxdelay stability`` before); it keeps the bracket, so the answer is the bisection's to
+    ``rtol``. A crossing between two grid points whose abscissa are both negative is
     missed, so the grid must be fine enough (the result is an upper bound of the first
     crossing it sees).
 
     Args:
         A0, A1: ``(n, n)`` [1/s].  taus: ``(T,)`` increasing delays [s], >= 0.
         N: Chebyshev degree (static).  chart: a precomputed :func:`tau_chart` on ``taus``.
-        bisections: maximum bisection steps.  rtol: relative width at which bisection stops.
+        bisections: maximum refinement steps (Brent's iterations).  rtol: relative accuracy
+            of the refined delay.
 
     Returns:
         ``(tau_c, chart)``: ``tau_c`` [s] is ``0.0`` if unstable at ``taus[0]``, ``inf`` if stable
@@ -289,15 +349,28 @@ def chart_critical_delay(
         return float("nan"), chart
     lo, hi = float(t[i - 1]), float(t[i])
     f = partial(_abscissa, N=chart.N)
-    for _ in range(bisections):
-        if hi - lo <= rtol * hi:
-            break
-        mid = 0.5 * (lo + hi)
-        v = float(f(A0, A1, mid))
+
+    class _Unresolved(Exception):
+        """The abscissa is NaN inside the bracket: no refined delay."""
+
+    ends = {lo: float(sa[i - 1]), hi: float(sa[i])}
+
+    def g(tau):
+        # the bracket's ends are the chart's own values (as the bisection used them): no second
+        # evaluation, and no sign that a recomputation at rounding level could flip
+        v = ends[tau] if tau in ends else float(f(A0, A1, tau))
         if np.isnan(v):
-            return float("nan"), chart
-        if v < 0:
-            lo = mid
-        else:
-            hi = mid
-    return 0.5 * (lo + hi), chart
+            raise _Unresolved
+        return v
+
+    # the grid's values bracket the crossing (sa[i - 1] < 0 <= sa[i]); brentq's tolerance
+    # |x - x*| <= xtol + rtol |x*| with these halves matches the bisection's midpoint of a
+    # bracket of relative width rtol
+    try:
+        root = brentq(
+            g, lo, hi, xtol=0.25 * rtol * lo, rtol=max(0.25 * rtol, 4 * np.finfo(float).eps),
+            maxiter=max(int(bisections), 1), full_output=False, disp=False,
+        )  # fmt: skip
+    except _Unresolved:
+        return float("nan"), chart
+    return float(root), chart

@@ -77,11 +77,16 @@ import jax.numpy as jnp
 import numpy as np
 from jax import Array
 
-from jaxdelay.validate import check_chebyshev_degree, check_delay, check_int, check_system
+from jaxdelay.validate import (
+    check_chebyshev_degree,
+    check_delayed_system,
+    check_int,
+)
 
 __all__ = [
     "DenseGenerator",
     "RootsResult",
+    "chebyshev_interpolation_row",
     "chebyshev_nodes",
     "eigvals_one_at_a_time",
     "one_lapack_thread",
@@ -126,21 +131,48 @@ def chebyshev_nodes(N: int) -> tuple[np.ndarray, np.ndarray]:
     return x, D
 
 
+def chebyshev_interpolation_row(theta: Array, N: int) -> Array:
+    """Weights ``l_j(theta)`` (``(N + 1,)``) of the degree-``N`` interpolant on the nodes ``th_j
+    = (cos(j pi / N) - 1) / 2`` of ``[-1, 0]`` at ``theta`` in ``[-1, 0]``: the Lagrange basis
+    ``l_j = prod_{m != j} (theta - th_m) / (th_j - th_m)``, exact at a node.
+
+    (The barycentric formula's exact-node branch, a select on ``theta == th_j``, came out wrong
+    under ``jit(vmap(...))`` on XLA:CPU with jaxlib 0.10.2: the delayed block of the generator
+    was dropped for ``theta = -1``. The product has no branch.)"""
+    x, _ = chebyshev_nodes(N)
+    th = (x - 1.0) / 2.0
+    off = ~np.eye(N + 1, dtype=bool)
+    denominators = np.prod(np.where(off, th[:, None] - th[None, :], 1.0), axis=1)
+    diff = theta - jnp.asarray(th, dtype=jnp.result_type(theta, float))
+    numerators = jnp.prod(jnp.where(off, diff[None, :], 1.0), axis=1)
+    return numerators / jnp.asarray(denominators, numerators.dtype)
+
+
 def generator_matrix(A0: Array, A1: Array, tau: Array, N: int = DEFAULT_N) -> Array:
     """Scaled pseudospectral generator matrix, shape ``(n (N + 1), n (N + 1))``.
 
     Its eigenvalues are ``s * tau`` for the approximate characteristic roots ``s`` of eq. (21).
     The state is ordered node-major (``u[j * n + i]`` = component ``i`` at node ``th_j``).
+    Several delays (``A1`` ``(m, n, n)``, ``tau`` ``(m,)``): time is scaled by the largest,
+    ``tau_max``, the eigenvalues are ``s * tau_max``, and the splicing row reads ``u(-tau_k /
+    tau_max)`` by Chebyshev interpolation (Breda, Maset & Vermiglio 2005 treat several delays
+    the same way).
 
     Args:
-        A0, A1: ``(n, n)`` matrices of eq. (21) (units 1/s).
-        tau: delay in seconds (scalar, > 0 for a meaningful result).
+        A0, A1: ``(n, n)`` matrices of eq. (21) (units 1/s); ``A1`` may be ``(m, n, n)``.
+        tau: delay in seconds (scalar, or ``(m,)``; > 0 for a meaningful result).
         N: Chebyshev degree (static).
     """
     n = A0.shape[0]
     _, D = chebyshev_nodes(N)
     eye = jnp.eye(n, dtype=A0.dtype)
     G = jnp.kron(jnp.asarray(2.0 * D, dtype=A0.dtype), eye)
+    if A1.ndim == 3:
+        scale = jnp.max(tau)
+        rows = jax.vmap(lambda t: chebyshev_interpolation_row(-t / scale, N))(tau)  # (m, N + 1)
+        top = scale * jnp.einsum("kj,kab->ajb", rows, A1).reshape(n, n * (N + 1))
+        top = top.at[:, :n].add(scale * A0)
+        return G.at[:n, :].set(top)
     top = jnp.zeros((n, n * (N + 1)), dtype=A0.dtype)
     top = top.at[:, :n].set(tau * A0).at[:, n * N :].set(tau * A1)
     return G.at[:n, :].set(top)
@@ -201,13 +233,16 @@ def _eigvals_vmap(axis_size, in_batched, M):
 def generator_eigenvalues(A0: Array, A1: Array, tau: Array, N: int = DEFAULT_N) -> Array:
     """Candidate roots ``s`` (complex, ``(n (N + 1),)``, unsorted) from the discretised generator.
 
-    For ``tau == 0`` the first ``n`` entries are ``eig(A0 + A1)`` and the rest NaN.
+    For ``tau == 0`` (every delay 0) the first ``n`` entries are ``eig(A0 + sum A1)`` and the
+    rest NaN.
     """
     n = A0.shape[0]
-    pos = tau > 0
-    tau_safe = jnp.where(pos, tau, 1.0)
-    ev = eigvals_one_at_a_time(generator_matrix(A0, A1, tau_safe, N)) / tau_safe
-    ev0 = jnp.linalg.eig(A0 + A1)[0]
+    several = A1.ndim == 3
+    largest = jnp.max(tau) if several else tau
+    pos = largest > 0
+    scale = jnp.where(pos, largest, 1.0)
+    ev = eigvals_one_at_a_time(generator_matrix(A0, A1, jnp.where(pos, tau, 1.0), N)) / scale
+    ev0 = jnp.linalg.eig(A0 + (jnp.sum(A1, axis=0) if several else A1))[0]
     pad = jnp.full((n * N,), jnp.nan, dtype=ev0.dtype)
     return jnp.where(pos, ev, jnp.concatenate([ev0, pad]))
 
@@ -222,10 +257,15 @@ def characteristic_matrix(s, A0, A1, tau, xp=jnp) -> tuple[Array, Array]:
     """``M(s) = s I - A0 - A1 e^{-s tau}`` and ``M'(s) = I + tau A1 e^{-s tau}``.
 
     Both ``(n, n)`` complex; ``s`` in 1/s, ``tau`` in s; ``xp`` is ``jax.numpy`` or ``numpy``.
+    Several delays (``A1`` ``(m, n, n)``, ``tau`` ``(m,)``): the sums over ``k`` of ``A1[k]
+    e^{-s tau_k}`` and ``tau_k A1[k] e^{-s tau_k}``.
     """
     n = A0.shape[0]
     e = xp.exp(-s * tau)
     eye = xp.eye(n, dtype=xp.asarray(s).dtype)
+    if A1.ndim == 3:
+        delayed = xp.tensordot(e, A1, axes=1)
+        return s * eye - A0 - delayed, eye + xp.tensordot(tau * e, A1, axes=1)
     return s * eye - A0 - A1 * e, eye + tau * A1 * e
 
 
@@ -251,7 +291,7 @@ def root_diagnostics(s, A0, A1, tau, norm_A0, norm_A1, xp=jnp):
     """
     M, dM = characteristic_matrix(s, A0, A1, tau, xp)
     U, sv, Vh = xp.linalg.svd(M)
-    scale = xp.abs(s) + norm_A0 + norm_A1 * xp.abs(xp.exp(-s * tau))
+    scale = xp.abs(s) + norm_A0 + xp.sum(norm_A1 * xp.abs(xp.exp(-s * tau)))
     v = xp.conj(Vh[-1])  # right null vector: M v = sv[-1] U[:, -1]
     w = U[:, -1]  # left null vector: w^H M = sv[-1] Vh[-1]
     den = xp.vdot(w, dM @ v)
@@ -259,7 +299,8 @@ def root_diagnostics(s, A0, A1, tau, norm_A0, norm_A1, xp=jnp):
 
 
 def _norm2(A: Array) -> Array:
-    return jnp.linalg.norm(A, ord=2)
+    """The 2-norm of ``A`` (``(n, n)``), or of each stacked matrix (``(m, n, n)`` -> ``(m,)``)."""
+    return jnp.linalg.norm(A, ord=2, axis=(-2, -1))
 
 
 def polish_root(
@@ -419,8 +460,11 @@ def polish_candidates(cands, A0, A1, tau, k, polish, m=None):
 
 
 def _root_tangent(s, v, w, den, A1, tau, dA0, dA1, dtau):
+    """``ds`` of a simple root (step 4 of the module docstring); summed over the delays when
+    there are several."""
     e = jnp.exp(-s * tau)
-    num = jnp.vdot(w, dA0 @ v) + e * jnp.vdot(w, dA1 @ v) - s * e * dtau * jnp.vdot(w, A1 @ v)
+    wv = lambda A: jnp.einsum("a,...ab,b->...", jnp.conj(w), A, v)  # noqa: E731
+    num = wv(dA0) + jnp.sum(e * wv(dA1)) - s * jnp.sum(e * dtau * wv(A1))
     return num / den
 
 
@@ -479,8 +523,9 @@ def rightmost_roots_info(
     """The ``k`` rightmost characteristic roots of eq. (21) with residuals and flags.
 
     Args:
-        A0, A1: ``(n, n)`` real matrices (1/s).
-        tau: delay (s), scalar >= 0.
+        A0, A1: ``(n, n)`` real matrices (1/s); several delays: ``A1`` ``(m, n, n)`` stacked,
+            ``x' = A0 x + sum_k A1[k] x(t - tau[k])``.
+        tau: delay (s), scalar >= 0, or ``(m,)`` with several delays.
         k: number of roots (static), ``1 <= k <= n (N + 1)``.
         N: Chebyshev degree of the generator discretisation (static).
         newton_iters: Newton iterations per candidate of the dense solve (static).
@@ -491,8 +536,7 @@ def rightmost_roots_info(
     Returns:
         :class:`RootsResult`. ``roots`` are differentiable (implicit-function theorem).
     """
-    A0, A1 = check_system(A0, A1)
-    tau = check_delay("tau", tau)
+    A0, A1, tau = check_delayed_system(A0, A1, tau)
     N = check_chebyshev_degree("N", N)
     n = A0.shape[0]
     k = check_int("k", k, 1, n * (N + 1))
