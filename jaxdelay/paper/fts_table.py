@@ -97,6 +97,7 @@ def fts_comparison(
     t_max: float = 5.0,
     amplitude=AMPLITUDE,
     joint_names=None,
+    progress=None,
 ) -> tuple[Table, Curves, list[str], dict]:
     """Theorem 1 vs exact FTS for ``loops = {label: (A0, A1, controller_states)}`` at ``tau``.
 
@@ -107,6 +108,8 @@ def fts_comparison(
     grid times) and one M2 grid.
     ``amplitude``: the joint amplitudes of the robot weight (default the paper robot's);
     ``joint_names``: the names of the states in 'bound reached by' (default q1..qn).
+    ``progress``: ``str -> None`` told which loop and weight is computed (``jaxdelay
+    stability``'s progress lines on stderr); None: silent.
     """
     method = RadauSteps() if method is None else method
     n_joints = int(np.asarray(amplitude).size)
@@ -122,6 +125,8 @@ def fts_comparison(
             float(theorem1(A0, A1, tau, alpha, beta).horizon) for alpha, beta in pairs
         ]
         for wname, w in {"robot": R, "identity": None}.items():
+            if progress is not None:
+                progress(f"FTS of {label}, {wname} weight (sup norm, refined mesh, M2)")
             # G does not depend on (alpha, beta): one grid serves every pair
             sup = jax.vmap(
                 lambda b, A0=A0, A1=A1, w=w: fts(

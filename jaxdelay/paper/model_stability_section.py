@@ -78,6 +78,19 @@ def _log(msg: str) -> None:
     print(f"  model stability: {msg}", file=sys.stderr, flush=True)
 
 
+class _Progress:
+    """Progress lines on stderr while the section works: which controller, what is being
+    computed, the time since the section started. A 6-DOF loop takes tens of seconds per
+    controller (compiles on a cold cache, the dense fallback of the chart's long delays), and a
+    command that prints nothing for that long looks hung."""
+
+    def __init__(self):
+        self.start = time.perf_counter()
+
+    def __call__(self, msg: str) -> None:
+        _log(f"[{time.perf_counter() - self.start:6.1f} s] {msg}")
+
+
 def model_stability_section(
     plant: Plant,
     q0=PAPER_Q0,
@@ -143,19 +156,30 @@ def model_stability_section(
     rows, tables, findings, figures = [], [], [], []
     charts, crit_marks, fts_loops = {}, {}, {}
     summary = []
-    for name in names:
+    progress = _Progress()
+    for i, name in enumerate(names):
         label = labels[name]
         t0 = time.perf_counter()
+
+        def say(msg, name=name, i=i):
+            progress(f"{name} ({i + 1}/{len(names)}): {msg}")
+
+        say("equilibrium (Newton) and linearisation")
         lin = linearize(ClosedLoop(plant, ctrls[name], ref))
         A0, A1 = np.asarray(lin.A0), np.asarray(lin.A1)
         fts_loops[label] = (A0, A1, ctrls[name].state_size)
+        say(f"{k} rightmost roots at tau = {tau:g} s (N = {N}, check at N = {N_check}), "
+            f"{A0.shape[0]} states")  # fmt: skip
         info = rightmost_roots_info(A0, A1, tau, k=k, N=N)
         check = rightmost_roots_info(A0, A1, tau, k=k, N=N_check)
         absc, absc2 = float(info.abscissa), float(check.abscissa)
+        say("critical delay (eigenvalue method)")
         cd = critical_delay_info(A0, A1)
+        say(f"tau chart ({n_taus} delays in [1e-4, 300] s) and its first crossing")
         chart = tau_chart(A0, A1, taus, N=N)
         tc_chart, _ = chart_critical_delay(A0, A1, taus, chart=chart)
         charts[label] = np.asarray(chart.abscissa)
+        say("Theorem 1")
         tc_best = cd.tau if np.isfinite(cd.tau) else tc_chart
         crit_marks[name] = tc_best
         _log(f"{name}: linearised and analysed ({time.perf_counter() - t0:.1f} s)")
@@ -191,7 +215,7 @@ def model_stability_section(
                 note=f"status {cd.status}; omega = {cd.omega:.4g} rad/s; {where}",
             ),
             Row(
-                f"{label}: critical delay (tau chart + bisection)",
+                f"{label}: critical delay (tau chart + Brent root finding)",
                 None,
                 tc_chart,
                 "s",
@@ -290,6 +314,7 @@ def model_stability_section(
             + f" the horizon is {th_rows[0][6]:.3g} s."
         )
         if name == "computed-torque":
+            say(f"{4 * lin.n} rightmost roots (the frozen response)")
             many = rightmost_roots_info(A0, A1, tau, k=4 * lin.n, N=N)
             slow = np.asarray(many.roots)[np.asarray(many.converged)]
             findings.append(
@@ -337,13 +362,16 @@ def model_stability_section(
     if learned_gains is not None:
         pd = DelayedPD(jnp.asarray(learned_gains["Kp"]), jnp.asarray(learned_gains["Kv"]))
         fts_loops["learned PD (jaxdelay compare)"] = loop_matrices(plant, pd, q0)
+    progress(f"exact finite-time stability table ({len(fts_loops)} loops)")
     fts_tab, fts_fig, fts_notes, _ = fts_comparison(
         fts_loops,
         tau,
         "model_stability_fts_growth.png",
         amplitude=amplitude,
         joint_names=None if robot is None else names_j,
+        progress=progress,
     )
+    progress("done")
     tables.append(fts_tab)
     figures.append(fts_fig)
     findings += fts_notes
@@ -469,7 +497,7 @@ def section_text(
         "A_L1 = dF/dy(t - tau) with y = (x, z). Exact "
         "stability from det(sI - A_L0 - A_L1 e^{-s tau}) = 0 (pseudospectral generator, "
         f"Newton-polished roots, N = {N}, checked at N = {N_check}); critical delays by the "
-        "eigenvalue (Kronecker) method and, independently, by bisection on a tau chart. "
+        "eigenvalue (Kronecker) method and, independently, by root finding (Brent) on a tau chart. "
         f"Controllers: {ctrl}. Theorem 1 at {_paper_pair(robot)} and at "
         f"alpha = {ALT_ALPHA}, beta = {ALT_BETA} (beta/alpha > 1 + tau)."
     )

@@ -13,6 +13,7 @@ from jaxdelay.app.config import Config, ControllerConfig
 from jaxdelay.app.report import Report, robot_preamble
 from jaxdelay.io import check_output_dir
 from jaxdelay.paper.model_stability_section import CONTROLLERS, model_stability_section
+from jaxdelay.stability.spectrum import one_lapack_thread
 
 #: the section's controller keys -> ``controller.kind``
 KIND_OF = {"pd": "pd", "pid": "pid", "computed-torque": "computed_torque"}
@@ -56,22 +57,27 @@ def run(config: Config, out, controllers=None, n_taus: int = 48) -> Report:
         "labels": {n: problem.controller_label(c, KIND_OF[n]) for n, c in built.items()},
         "descriptions": {n: problem.controller_text(c, KIND_OF[n]) for n, c in built.items()},
     }  # fmt: skip
-    section = model_stability_section(
-        problem.robot.plant,
-        problem.robot.q0,
-        tau=config.problem.tau,
-        controllers=names,
-        n_taus=n_taus,
-        N=config.objective.N,
-        amplitude=problem.robot.amplitude,
-        omega0=config.problem.omega0,
-        # the paper's learned PD joins the FTS table, and its text cites the paper, on the
-        # paper's robot only
-        **({} if paper else {"learned_gains": None, "robot": problem.robot.name}),
-        joint_names=problem.robot.joint_names,
-        built=built,
-        **words,
-    )
+    # one BLAS thread: every call of the section blocks until its result is on the host, and its
+    # eigenproblems are small (150-650 states); OpenBLAS's thread per core made each of them
+    # about 5x dearer in CPU time on the shared 2-core machine (a 6-DOF PID loop's abscissa:
+    # 200 ms instead of 42 ms), and the report changes by rounding only (3e-15)
+    with one_lapack_thread():
+        section = model_stability_section(
+            problem.robot.plant,
+            problem.robot.q0,
+            tau=config.problem.tau,
+            controllers=names,
+            n_taus=n_taus,
+            N=config.objective.N,
+            amplitude=problem.robot.amplitude,
+            omega0=config.problem.omega0,
+            # the paper's learned PD joins the FTS table, and its text cites the paper, on the
+            # paper's robot only
+            **({} if paper else {"learned_gains": None, "robot": problem.robot.name}),
+            joint_names=problem.robot.joint_names,
+            built=built,
+            **words,
+        )
     lines = [problem.controller_text(c, KIND_OF[n]) for n, c in built.items()]
     text = lines[0] if len(lines) == 1 else " ".join(f"[{n}] {t}" for n, t in zip(built, lines))
     report = Report(
