@@ -191,8 +191,8 @@ def _norm_and_method(norm, method):
         method = RadauSteps() if method is None else method
         if not isinstance(method, MethodOfSteps | RadauSteps | Chebyshev):
             raise ValueError(
-                "norm=M2(...) takes method=MethodOfSteps(...), RadauSteps(...) or Chebyshev(...); got "
-                f"{type(method).__name__}"
+                "norm=M2(...) takes method=RadauSteps(...), MethodOfSteps(...) or "
+                f"Chebyshev(...); got {type(method).__name__}"
             )
     else:
         raise ValueError(f"norm must be SupNorm() or M2(...); got {type(norm).__name__}")
