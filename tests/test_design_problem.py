@@ -137,6 +137,7 @@ def _fd_check(problem, controller, parametrization, h=1e-5, rtol=2e-4):
             )
 
 
+@pytest.mark.slow  # 25-36 s: the certified abscissa's three solves compile into the gradient
 def test_pid_design_gradient_matches_finite_differences(slide):
     # tracking plus an active abscissa hinge; Kp, Td = Kv / Kp and Ki are the variables
     terms = (jdd.Tracking(0.01), jdd.AbscissaHinge(50.0, weight=0.01, N=8))
