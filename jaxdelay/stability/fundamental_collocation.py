@@ -207,7 +207,7 @@ def _stage_operators(A0, A1, w, s: int):
     lam = jnp.asarray(lam, ctype)
     eye = jnp.eye(n, dtype=ctype)
     M = eye[None] - (w * lam)[:, None, None] * A0.astype(ctype)[None]
-    D = jnp.linalg.inv(M)
+    D = jax.lax.map(jnp.linalg.inv, M)  # one LU at a time: see fundamental_matrix
     DA = (w * lam)[:, None, None] * (D @ A1.astype(ctype))
     return D, DA
 
@@ -238,7 +238,11 @@ def fundamental_matrix(
     _, nu, last, _ = _eigen_stages(s)
     offsets = jnp.asarray(method.offsets(), dtype) * tau
     widths = jnp.asarray(method.widths(), dtype) * tau
-    D, DA = jax.vmap(lambda w: _stage_operators(A0, A1, w, s))(widths)  # (P, m, n, n)
+    # one LAPACK LU at a time (lax.map, not vmap): XLA:CPU's batched kernel splits its batch over
+    # the intra-op pool and blocks a pool thread until the chunks finish, which deadlocked
+    # benchmarks/fts.py now and then (gdb: lapack_zgetrf_ffi -> ParallelBatchMap ->
+    # BlockingCounter::Wait, every other thread idle), as the batched geev did in sharded sweeps
+    D, DA = jax.lax.map(lambda w: _stage_operators(A0, A1, w, s), widths)  # (P, m, n, n)
     ctype = D.dtype
     nuD = jnp.asarray(nu, ctype)[None, :, None, None] * D
     # X at the interval end (the last stage): T_end X(o) + Re sum_i last_i forced_i

@@ -82,7 +82,11 @@ def growth_grid(A0, A1, tau, Lt, history_weight, method: RadauSteps) -> M2Grid:
     K = fm.start.shape[0]
     V = jnp.concatenate([fm.start.reshape(-1, n, n), fm.end[None]])
     window = jnp.concatenate([(own + previous).reshape(-1, n, n), remaining[-1, :1]])
-    growth = jnp.linalg.eigvalsh(_gram(V, window, tau, history_weight))[..., -1]
+    # one eigvalsh at a time (the batched LAPACK kernel can deadlock XLA:CPU's pool; see
+    # fundamental_collocation.fundamental_matrix)
+    growth = jax.lax.map(
+        lambda g: jnp.linalg.eigvalsh(g)[-1], _gram(V, window, tau, history_weight)
+    )
     ts = jnp.arange(K, dtype=A0.dtype)[:, None] * tau + fm.offsets[None, :]
     ts = jnp.append(ts.reshape(-1), K * tau)
     return M2Grid(ts, growth, fm, parts, A0, A1, Lt_inv)
