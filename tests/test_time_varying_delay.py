@@ -311,8 +311,10 @@ def test_simulate_takes_a_typed_delay():
 
 
 def test_matches_jitcdde_with_the_same_time_dependent_delay():
-    jitcdde = pytest.importorskip("jitcdde")
-    symengine = pytest.importorskip("symengine")
+    # jitcdde is a peer in the bench extra, not in the test one: skipped where it is not
+    # installed (CI); it runs wherever `pip install ".[bench]"` was done
+    jitcdde = pytest.importorskip("jitcdde", reason="jitcdde: pip install '.[bench]'")
+    symengine = pytest.importorskip("symengine", reason="symengine comes with jitcdde")
     tau0, amp, omega = 0.7, 0.2, 1.5
     y, t = jitcdde.y, jitcdde.t
     dde = jitcdde.jitcdde(

@@ -430,6 +430,33 @@ def _check_adaptive_options(rtol, atol, saveat, jump_times, max_steps, dt0, t0, 
     return rtol, atol
 
 
+def _fixed_step_plan(n, t0, t1, dt, max_delay, checkpoint_every, rtol, atol, saveat):
+    """``(n_steps, h, buffer_size, segment)`` of a fixed-step solve, its options checked (the
+    constant and the time-varying delay share it)."""
+    if rtol is not None or atol is not None or saveat is not None:
+        raise ValueError("rtol, atol and saveat are for adaptive steps: leave dt=None to use them.")
+    if checkpoint_every is not None:
+        check_int("checkpoint_every", checkpoint_every, 1)
+    n_steps, h = fixed_step_grid(t0, t1, dt)
+    if n_steps > MAX_FIXED_STEPS:
+        raise ValueError(
+            f"dt = {dt:g} gives ceil((t1 - t0) / dt) = {n_steps} steps over t1 - t0 = "
+            f"{t1 - t0:g}; at most {MAX_FIXED_STEPS} steps fit the solver's int32 step index: "
+            "raise dt or shorten the span"
+        )
+    # a delay beyond the span reads only the initial history: the buffer is capped at the span
+    buffer_size = ring_size(max_delay, t1 - t0, h)
+    check_memory(
+        fixed_step_estimate(n, n_steps, buffer_size),
+        f"solve_dde with t1 - t0 = {t1 - t0:g} and dt = {dt:g} ({n_steps} steps, state size {n}, "
+        f"history over min(max_delay, t1 - t0) = {min(max_delay, t1 - t0):g})",
+    )
+    # reverse mode stores N / segment carries (each holding the M-point ring buffer) plus one
+    # segment of per-step residuals: segment ~ sqrt(N M) balances the two
+    segment = checkpoint_every or max(1, math.ceil(math.sqrt(n_steps * buffer_size)))
+    return n_steps, h, buffer_size, min(segment, n_steps)
+
+
 def solve_dde(
     vector_field: Callable[[Any, jax.Array, jax.Array, Any], jax.Array],
     history: jax.Array | Callable[[Any], jax.Array],
@@ -594,28 +621,9 @@ def solve_dde(
             divergence_bound=_check_divergence_bound(divergence_bound),
         )
         return _thrown(sol, t0, t1, max_steps) if throw else sol
-    if rtol is not None or atol is not None or saveat is not None:
-        raise ValueError("rtol, atol and saveat are for adaptive steps: leave dt=None to use them.")
-    if checkpoint_every is not None:
-        check_int("checkpoint_every", checkpoint_every, 1)
-    n_steps, h = fixed_step_grid(t0, t1, dt)
-    if n_steps > MAX_FIXED_STEPS:
-        raise ValueError(
-            f"dt = {dt:g} gives ceil((t1 - t0) / dt) = {n_steps} steps over t1 - t0 = "
-            f"{t1 - t0:g}; at most {MAX_FIXED_STEPS} steps fit the solver's int32 step index: "
-            "raise dt or shorten the span"
-        )
-    # a delay beyond the span reads only the initial history: the buffer is capped at the span
-    buffer_size = ring_size(max_delay, t1 - t0, h)
-    check_memory(
-        fixed_step_estimate(n, n_steps, buffer_size),
-        f"solve_dde with t1 - t0 = {t1 - t0:g} and dt = {dt:g} ({n_steps} steps, state size {n}, "
-        f"history over min(max_delay, t1 - t0) = {min(max_delay, t1 - t0):g})",
+    n_steps, h, buffer_size, segment = _fixed_step_plan(
+        n, t0, t1, dt, max_delay, checkpoint_every, rtol, atol, saveat
     )
-    # reverse mode stores N / segment carries (each holding the M-point ring buffer) plus one
-    # segment of per-step residuals: segment ~ sqrt(N M) balances the two
-    segment = checkpoint_every or max(1, math.ceil(math.sqrt(n_steps * buffer_size)))
-    segment = min(segment, n_steps)
 
     sol = _solve(
         stepper_for(method),
@@ -677,25 +685,9 @@ def _solve_time_varying(
     past = history if callable(history) else ConstantHistory(jnp.asarray(history, dtype))
     bound = _check_divergence_bound(divergence_bound)
     if dt is not None:
-        if rtol is not None or atol is not None or saveat is not None:
-            raise ValueError(
-                "rtol, atol and saveat are for adaptive steps: leave dt=None to use them."
-            )
-        if checkpoint_every is not None:
-            check_int("checkpoint_every", checkpoint_every, 1)
-        n_steps, h = fixed_step_grid(t0, t1, dt)
-        if n_steps > MAX_FIXED_STEPS:
-            raise ValueError(
-                f"dt = {dt:g} gives {n_steps} steps; at most {MAX_FIXED_STEPS} fit the solver's "
-                "int32 step index: raise dt or shorten the span"
-            )
-        buffer_size = ring_size(max_delay, t1 - t0, h)
-        check_memory(
-            fixed_step_estimate(n, n_steps, buffer_size),
-            f"solve_dde with t1 - t0 = {t1 - t0:g} and dt = {dt:g} ({n_steps} steps, state size "
-            f"{n}, history over min(max_delay, t1 - t0) = {min(max_delay, t1 - t0):g})",
+        n_steps, h, buffer_size, segment = _fixed_step_plan(
+            n, t0, t1, dt, max_delay, checkpoint_every, rtol, atol, saveat
         )
-        segment = checkpoint_every or max(1, math.ceil(math.sqrt(n_steps * buffer_size)))
         sol = _solve(
             stepper_for(method),
             vector_field,
